@@ -23,9 +23,10 @@ maps invisible.
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import shutil
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
@@ -241,6 +242,14 @@ class Clip:
     store_path: Path
     clip_id: str
     group: zarr.Group
+    # Arrays opened so far: opening one through Zarr reads its metadata (about a millisecond),
+    # which a reader of many blocks would otherwise pay per block.
+    _opened: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def folder(self) -> Path:
+        """The clip group's folder."""
+        return self.store_path / "clips" / self.clip_id
 
     @property
     def attrs(self) -> dict[str, Any]:
@@ -261,19 +270,25 @@ class Clip:
 
     def has(self, name: str) -> bool:
         """True when array `name` exists and its writer finished it."""
-        if name not in self.group.array_keys():
+        # The array's metadata file, looked up directly: listing the group through Zarr costs a
+        # few milliseconds a call, and readers ask per block.
+        if "/" in name or not (self.folder / name / "zarr.json").is_file():
             return False
         status = self.group.attrs.get("arrays", {}).get(name, {}).get("status")
         # Arrays written whole by the clip writer (valid, frame_index) have no per-array status.
         return status in (None, COMPLETE)
 
     def array_names(self) -> list[str]:
-        return sorted(n for n in self.group.array_keys() if self.has(n))
+        folder = self.folder
+        names = [p.name for p in folder.iterdir() if p.is_dir()] if folder.is_dir() else []
+        return sorted(n for n in names if self.has(n))
 
     def array(self, name: str) -> zarr.Array:
         if not self.has(name):
             raise StoreError(f"{self.store_path}: clip {self.clip_id} has no complete array {name!r}")
-        return self.group[name]
+        if name not in self._opened:
+            self._opened[name] = self.group[name]
+        return self._opened[name]
 
     def read(self, name: str, index: int | slice | Sequence[int] | None = None) -> np.ndarray:
         """Read array `name` (all of it, or frames `index`); a corrupt chunk names clip and frame."""
@@ -370,10 +385,22 @@ class Store:
 
     def status(self, clip_id: str) -> str | None:
         """'complete', 'writing' (or another unfinished state), or None when absent."""
-        if not (self._clips_dir() / clip_id / "zarr.json").is_file():
+        # The group's zarr.json read directly (Zarr v3 keeps a group's attributes in it): opening
+        # the group through Zarr costs a millisecond or more, and every stage asks per clip.
+        path = self._clips_dir() / clip_id / "zarr.json"
+        try:
+            meta = json.loads(path.read_bytes())
+        except FileNotFoundError:
             return None
-        group = zarr.open_group(str(self._clips_dir() / clip_id), mode="r")
-        return str(group.attrs.get("status", WRITING))
+        except (ValueError, UnicodeDecodeError) as exc:
+            raise StoreError(f"{path}: not a readable Zarr group ({type(exc).__name__}: {exc}); "
+                             "expected a clip group of a prism store") from None
+        node_type = meta.get("node_type") if isinstance(meta, dict) else None
+        if node_type != "group":
+            raise StoreError(f"{path}: not a Zarr group (node_type {node_type!r}); "
+                             "expected a clip group of a prism store")
+        attrs = meta.get("attributes") or {}
+        return str(attrs.get("status", WRITING))
 
     def clip_ids(self) -> list[str]:
         """The complete clips, sorted: the only ones later stages see."""

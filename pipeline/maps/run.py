@@ -104,6 +104,31 @@ def to_uint8(maps: np.ndarray) -> np.ndarray:
     return np.rint(scaled, out=scaled).astype(np.uint8)
 
 
+def valid_scale(valid: np.ndarray) -> np.ndarray:
+    """(H, W) float32: 255 inside the valid mask, 0 outside (see `quantised_maps`)."""
+    return np.where(valid > 0, np.float32(255.0), np.float32(0.0)).astype(np.float32)
+
+
+def quantised_maps(extractor: Extractor, frames: np.ndarray, valid: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """The stored form of `extractor(frames, valid)`: uint8 at 1/255 steps, masked.
+
+    Byte for byte `to_uint8(extractor(frames, valid))` (x * 1 * 255 and x * 255 are the same
+    float32 product), in four passes over the maps instead of six: on a 3 ms classical
+    extractor the temporaries were a visible share of the stage's overhead.
+
+    Args:
+        frames: (B, H, W, 3) uint8 RGB.
+        valid: (H, W) uint8, the clip's valid mask (handed to the extractor).
+        scale: `valid_scale(valid)`.
+
+    Returns:
+        (B, H, W) uint8.
+    """
+    maps = np.clip(extractor.fn(frames, valid), 0.0, 1.0, dtype=np.float32)  # a new array: ours to change
+    maps *= scale[None]
+    return np.rint(maps, out=maps).astype(np.uint8)
+
+
 def _same_maker(existing: dict, info: dict) -> bool:
     keys = ("extractor", "weights_sha256", "output")
     return all(existing.get(k) == info.get(k) for k in keys)
@@ -164,6 +189,7 @@ def maps_for_clip(
         return result
     height, width = clip.array("rgb").shape[1:3]
     valid = clip.read("valid") if clip.has("valid") else np.ones((height, width), np.uint8)
+    scale = valid_scale(valid)
     writers = {e.map_name: store.begin_array(clip_id, e.map_name, (height, width), np.uint8) for e in todo}
     # Frames are read a shard's worth at a time (one store call per block, not per batch). When
     # an extractor runs on a GPU, one I/O thread reads block k+1 and writes the maps of block k
@@ -193,7 +219,7 @@ def maps_for_clip(
             for b in range(0, len(frames), batch_size):
                 batch = frames[b : b + batch_size]
                 for extractor in todo:
-                    current.append(io.submit(append, extractor.map_name, to_uint8(extractor(batch, valid))))
+                    current.append(io.submit(append, extractor.map_name, quantised_maps(extractor, batch, valid, scale)))
                 if on_frames is not None:
                     on_frames(len(batch))
             # At most two blocks of maps wait in memory when writing is the slower side; a failed

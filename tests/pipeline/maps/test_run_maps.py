@@ -11,7 +11,15 @@ from typer.testing import CliRunner
 from prism.pipeline.cli import app
 from prism.pipeline.errors import PrismError
 from prism.pipeline.maps.extractors import Extractor
-from prism.pipeline.maps.run import MapsRequest, build_extractors, maps_for_clip, run_maps
+from prism.pipeline.maps.run import (
+    MapsRequest,
+    build_extractors,
+    maps_for_clip,
+    quantised_maps,
+    run_maps,
+    to_uint8,
+    valid_scale,
+)
 from prism.pipeline.store import Store
 
 
@@ -44,6 +52,24 @@ def test_maps_are_written_masked_with_provenance(tmp_path: Path):
     info = clip.attrs["arrays"]["edge"]
     assert info["extractor"] == "classical-edges/2" and info["learned"] is False
     assert info["encoding"].startswith("uint8")
+
+
+def test_quantised_maps_equal_the_plain_rule_byte_for_byte():
+    """The fused masking and quantisation give what clip -> mask -> x 255 -> round gives, on
+    values outside [0, 1], exact halves (0.5 / 255 rounds to even) and float64 output."""
+    rng = np.random.default_rng(3)
+    valid = (rng.random((20, 24)) > 0.3).astype(np.uint8)
+    raw = rng.normal(0.5, 0.6, (3, 20, 24))
+    raw[0, :4, :4] = (np.arange(16).reshape(4, 4) + 0.5) / 255.0  # exact halves at 1/255 steps
+    frames = np.zeros((3, 20, 24, 3), np.uint8)
+    for dtype in (np.float32, np.float64):
+        output = raw.astype(dtype)  # the same array every call, as a caching extractor might return
+        extractor = Extractor("edge", {}, lambda f, v, out=output: out)
+        expected = to_uint8(extractor(frames, valid))
+        got = quantised_maps(extractor, frames, valid, valid_scale(valid))
+        assert got.dtype == np.uint8 and np.array_equal(got, expected)
+        assert not got[:, valid == 0].any() and got.max() == 255
+        assert np.array_equal(output, raw.astype(dtype))  # the extractor's output is not changed
 
 
 def test_rerun_skips_what_is_done_and_other_extractor_needs_overwrite(tmp_path: Path):
