@@ -307,15 +307,16 @@ class Clip:
                     return files.read(start, max(start, stop), array.shape[0])
             return np.asarray(array[index])
         except Exception as exc:  # zarr raises codec-specific errors on corrupt chunks
-            where = self._unreadable_frame(array, name, index)
+            where = self.locate_unreadable(array, name, index)
             raise StoreError(
                 f"{self.store_path}: clip {self.clip_id}, array {name}, {where}: "
                 f"cannot be read ({type(exc).__name__}: {exc})"
             ) from exc
 
-    def _unreadable_frame(self, array: zarr.Array, name: str, index: Any) -> str:
+    def locate_unreadable(self, array: zarr.Array, name: str, index: Any) -> str:
         """'frame k' for the first frame of `index` that fails to read (found by reading them one
-        by one, only after a read failed), so a corrupt chunk is named exactly."""
+        by one: call it only after a read of `index` failed), so a corrupt chunk is named exactly.
+        'whole array' for arrays that are not per frame; 'frames INDEX' when each frame reads."""
         per_frame = name != "valid" and array.ndim >= 1 and array.shape[0] == self.n_frames
         if not per_frame:
             return "whole array"

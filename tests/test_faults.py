@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -402,9 +403,8 @@ def test_a_corrupt_chunk_is_named_by_export_maps_and_the_training_dataset(corrup
     assert not (tmp_path / "x.h5").exists() and not list(tmp_path.glob("x.h5*"))
     dataset = ManifestDataset(load_manifest(manifest), maps=("edge", "lum"))
     dataset[0]  # frames 0, 1, 2: readable
-    # The dataset reads a sample's frames together and names them all (frame 3 among them).
-    named = r"clip clip0, array rgb, frames?(\(s\))? (3|\[1, 2, 3\]): cannot be read"
-    with pytest.raises(StoreError, match=named) as caught:
+    # The dataset reads a sample's frames together and names the damaged one.
+    with pytest.raises(StoreError, match=re.escape(where)) as caught:
         dataset[1]  # frames 1, 2, 3
     assert "\n" not in str(caught.value)
     # Last: a failed maps run leaves its half-made arrays invisible, so the manifest no longer loads.

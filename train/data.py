@@ -181,7 +181,7 @@ class ManifestDataset(Dataset):
         """Frame(s) of an opened array: (H, W, ...) for an int, (len, H, W, ...) for a list.
 
         Raises:
-            StoreError: a chunk cannot be read (corrupt, truncated); names clip, array and frames.
+            StoreError: a chunk cannot be read (corrupt, truncated); names clip, array and the frame.
         """
         array = self._cache[clip_id]["arrays"][name]
         try:
@@ -191,7 +191,9 @@ class ManifestDataset(Dataset):
                 return np.asarray(array[frames[0] : frames[-1] + 1])
             return np.stack([np.asarray(array[i]) for i in frames])
         except Exception as exc:  # zarr raises codec-specific errors on corrupt chunks
-            raise StoreError(f"{self.store_path}: clip {clip_id}, array {name}, frame(s) {frames}: "
+            # The sample's frames were read together; name the one that is damaged.
+            where = self._cache[clip_id]["clip"].locate_unreadable(array, name, frames)
+            raise StoreError(f"{self.store_path}: clip {clip_id}, array {name}, {where}: "
                              f"cannot be read ({type(exc).__name__}: {exc})") from exc
 
     def __getitem__(self, index: int) -> dict[str, Any]:

@@ -95,5 +95,6 @@ def test_a_corrupt_chunk_names_the_clip_array_and_frames(manifest):
     keep = 32 * 16 + 4  # the shard index at the end: 32 frames per shard x (offset, length), crc
     data[: len(data) - keep] = bytes(len(data) - keep)  # every frame's compressed bytes
     shard.write_bytes(bytes(data))
-    with pytest.raises(StoreError, match=r"clip clip0, array rgb, frame\(s\) \[0, 1, 2\]: cannot be read"):
+    # Every frame of the shard is damaged: the first of the sample's frames is named.
+    with pytest.raises(StoreError, match=r"clip clip0, array rgb, frame 0: cannot be read"):
         dataset[0]
