@@ -10,7 +10,7 @@ import yaml
 from typer.testing import CliRunner
 
 from prism.train.checkpoint import load_checkpoint
-from prism.train.cli.train import app
+from prism.train.cli.train import app, build_config
 from prism.train.config import from_dict
 from tests.train.fixtures import make_manifest, make_store
 from tests.cli_errors import assert_only_error_line as assert_one_error_line
@@ -33,11 +33,15 @@ def test_one_step_run_writes_config_metrics_and_the_stage_checkpoint(store, tmp_
     manifest = make_manifest(store, tmp_path / "m.json")
     out = tmp_path / "run"
     result = invoke("--manifest", manifest.path, "--preset", "dl", "--max-steps", 1, "--workers", 0,
-                    "--device", "cpu", "--out", out)
+                    "--device", "cpu", "--out", out, "--flip", "--no-colour-jitter", "--no-tensorboard",
+                    "--image-every", 7)
     assert result.exit_code == 0, result.output
     assert "stage 2: 1 steps" in result.stdout
     config = from_dict(yaml.safe_load((out / "config.yaml").read_text()))
     assert config.run.preset == "dl" and config.model.depth_maps == ("lum",) and config.optim.max_steps == 1
+    assert config.data.flip and not config.data.colour_jitter
+    assert not config.run.tensorboard and config.run.image_every == 7
+    assert not list(out.rglob("events.out.tfevents*"))
     records = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
     train = [r for r in records if r["kind"] == "train"]
     # One step, fewer than log_every (10): the end of the stage still writes its record.
@@ -60,6 +64,15 @@ def test_resume_without_last_checkpoint_is_a_clear_error(store, tmp_path: Path):
     result = invoke("--manifest", manifest.path, "--preset", "dl", "--device", "cpu", "--out", out, "--resume")
     assert_one_error_line(result, str(out / "last.pt"), "nothing to resume")
     assert not (out / "config.yaml").exists()
+
+
+def test_options_left_out_keep_the_preset_and_a_bad_one_is_named(store, tmp_path: Path):
+    manifest = make_manifest(store, tmp_path / "m.json")
+    result = invoke("--manifest", manifest.path, "--preset", "dl", "--image-every", 0, "--out", tmp_path / "run")
+    assert_one_error_line(result, "run.image_every must be >= 1")
+    assert not (tmp_path / "run").exists()
+    config = build_config(manifest.path, "dl", None, {"data": {"flip": None}, "run": {"tensorboard": None}})
+    assert not config.data.flip and config.data.colour_jitter and config.run.tensorboard
 
 
 def test_unknown_preset_is_a_clear_error(store, tmp_path: Path):

@@ -101,22 +101,31 @@ def train(
     log_every: Optional[int] = typer.Option(None, help="Steps between log records (10)."),
     precision: Optional[str] = typer.Option(None, help="auto (bf16 on CUDA), bf16 or fp32."),
     compile: Optional[bool] = typer.Option(None, "--compile/--no-compile", help="torch.compile the networks."),
+    flip: Optional[bool] = typer.Option(None, "--flip/--no-flip", help="Random horizontal flips, cx mirrored (off)."),
+    colour_jitter: Optional[bool] = typer.Option(None, "--colour-jitter/--no-colour-jitter",
+                                                 help="Monodepth2's colour augmentation (on)."),
+    tensorboard: Optional[bool] = typer.Option(None, "--tensorboard/--no-tensorboard",
+                                               help="TensorBoard events in the run folder when installed (on)."),
+    image_every: Optional[int] = typer.Option(None, help="Steps between TensorBoard depth images (200)."),
 ) -> None:
     """Train on MANIFEST with a preset; writes config.yaml, metrics.jsonl and checkpoints to the run folder."""
     _train(**locals())  # PrismCommand turns a PrismError into one `error:` line and exit code 2
 
 
 def _train(manifest, preset, config_file, stage, out, resume, init, val_manifest, epochs, batch_size, lr, size,
-           device, workers, seed, max_steps, edge_loss, supervised_weight, log_every, precision, compile) -> None:
+           device, workers, seed, max_steps, edge_loss, supervised_weight, log_every, precision, compile, flip,
+           colour_jitter, tensorboard, image_every) -> None:
     from prism.manifests.schema import load_manifest
     from prism.train.loop import Trainer, stages_of
 
     options = {
-        "data": {"val_manifest": str(val_manifest) if val_manifest else None, "size": size, "workers": workers},
+        "data": {"val_manifest": str(val_manifest) if val_manifest else None, "size": size, "workers": workers,
+                 "flip": flip, "colour_jitter": colour_jitter},
         "optim": {"epochs": epochs, "batch_size": batch_size, "lr": lr, "max_steps": max_steps},
         "loss": {"edge_loss": edge_loss, "supervised_weight": supervised_weight},
         "run": {"stage": stage, "out": str(out) if out else f"runs/{preset}", "device": device, "seed": seed,
-                "log_every": log_every, "precision": precision, "compile": compile},
+                "log_every": log_every, "precision": precision, "compile": compile, "tensorboard": tensorboard,
+                "image_every": image_every},
         "model": {"init": init},
     }
     config = build_config(manifest, preset, config_file, options)
