@@ -12,7 +12,11 @@ place across videos, so they are found in each clip's own frames, in one streami
     filled to its convex hull (the field is convex; the dark lumen must not make holes);
   * overlay: pixels that never change (max - min small) and look like an overlay, green-
     dominant (the ScopeGuide box) or bright and colourless (text, icons). Mucosa is red-
-    dominant, and a moving scene is never static, so neither rule removes scene. Large
+    dominant, and a moving scene is never static, so neither rule removes scene, with one
+    exception the second rule must allow for: a clipped-white specular highlight that stays
+    put while the scope moves slowly is static, bright and colourless too. Text is strokes a
+    few pixels wide; a highlight is a broad blob, so bright colourless regions that hold a
+    disc of 4% of the image (with the pieces beside them) are kept as scene. Large
     overlay regions are filled to their bounding box (the box's drawing changes as the scope
     moves, its background does not), and every overlay is widened by a pixel for the
     compression and resampling halo around it.
@@ -47,6 +51,10 @@ class MaskRules:
         box_min_fraction: overlay regions larger than this fraction of the image are filled
             to their bounding box when they fill at least `box_min_fill` of it.
         box_min_fill: see box_min_fraction.
+        text_max_thickness: text-like regions that hold a disc this wide (a fraction of the
+            image's shorter side) are not text: burnt-in text is strokes a few pixels wide,
+            whereas a saturated highlight that stays put while the scope moves slowly is a
+            broad blob of the same colourless white.
     """
 
     field_threshold: int = 20
@@ -58,6 +66,7 @@ class MaskRules:
     max_static_fraction: float = 0.5
     box_min_fraction: float = 0.002
     box_min_fill: float = 0.4
+    text_max_thickness: float = 0.04
 
 
 class ValidMaskAccumulator:
@@ -141,6 +150,23 @@ class ValidMaskAccumulator:
         cv2.fillConvexPoly(field, hull, 1)
         return field
 
+    def _thin(self, candidates: np.ndarray) -> np.ndarray:
+        """`candidates` (H, W bool) less the regions that contain a disc of `text_max_thickness`
+        of the image (blobs, not strokes), with the fragments beside them: a highlight is static
+        only in parts, and its thinner pieces belong to the same blob."""
+        h, w = candidates.shape
+        side = max(3, 2 * int(round(self.rules.text_max_thickness * min(h, w) / 2)) + 1)
+        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (side, side))
+        mask = candidates.astype(np.uint8)
+        cores = cv2.morphologyEx(mask, cv2.MORPH_OPEN, disc)
+        if not cores.any():
+            return candidates
+        # Regions are taken within a disc's reach of each other, so letters of a line of text
+        # group together (and hold no core), and a blob's pieces group with its core.
+        _, labels = cv2.connectedComponents(cv2.dilate(mask, disc), connectivity=8)
+        broad = np.unique(labels[cores != 0])
+        return candidates & ~np.isin(labels, broad[broad != 0])
+
     def _overlay(self, static: np.ndarray, colour: np.ndarray) -> np.ndarray:
         r = self.rules
         red, green, blue = colour[..., 0], colour[..., 1], colour[..., 2]
@@ -148,7 +174,8 @@ class ValidMaskAccumulator:
         value = colour.max(axis=2)
         saturation = value - colour.min(axis=2)
         textish = (saturation <= r.text_max_saturation) & (value >= r.text_min_value)
-        overlay = (static & (greenish | textish)).astype(np.uint8)
+        text = self._thin(static & textish)
+        overlay = ((static & greenish) | text).astype(np.uint8)
         overlay = cv2.dilate(overlay, np.ones((3, 3), np.uint8))
         h, w = overlay.shape
         n, _, stats, _ = cv2.connectedComponentsWithStats(overlay, connectivity=8)

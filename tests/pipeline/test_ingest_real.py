@@ -1,9 +1,12 @@
 """Ingest on real files (../shared/data; skipped when absent): SegCol clips with their fold
-labels, a real laparoscopy video with a camera YAML, and the valid mask of a video made from a
-real Hyper-Kvasir frame with its ScopeGuide inset."""
+labels, a real laparoscopy video with a camera YAML, a real H.264 video with B-frames, the valid
+mask of a video made from a real Hyper-Kvasir frame with its ScopeGuide inset, EndoMapper's real
+field mask through its real calibration, and a C3VD sequence built from the real frame, poses,
+calibration and field-of-view mask."""
 
 from __future__ import annotations
 
+import av
 import cv2
 import numpy as np
 import pytest
@@ -12,7 +15,8 @@ from typer.testing import CliRunner
 import prism.pipeline.cli  # noqa: F401  (registers the commands)
 from prism.datasets.hyperkvasir import default_camera
 from prism.datasets.synthetic.writers.video import VideoWriter
-from prism.pipeline.cameras import PinholeRadTan, paper_target_pinhole, save_camera_yaml
+from prism.datasets.c3vd import read_poses
+from prism.pipeline.cameras import PinholeRadTan, load_c3vd_calibration, paper_target_pinhole, save_camera_yaml
 from prism.pipeline.cli.app import app
 from prism.pipeline.decode import probe_video
 from prism.pipeline.frames import center_square_crop, plan_frames
@@ -130,3 +134,113 @@ def test_valid_mask_of_a_real_scopeguide_frame_excludes_the_inset_and_keeps_the_
     scene = field & (away == 0) & plan.geometric_valid.astype(bool)
     assert scene.sum() > 0.3 * size * size
     assert valid[scene].mean() > 0.97
+
+
+def _moving_inside(image_rgb: np.ndarray, field: np.ndarray, n: int, path_or_none=None):
+    """`n` frames of `image_rgb` moved a little (rotation, zoom, shift) inside the fixed `field`
+    (H, W bool), black outside it: a scope moving while its field of view stays put."""
+    h, w = field.shape
+    for i in range(n):
+        angle = 2 * np.pi * i / n
+        m = cv2.getRotationMatrix2D((w / 2, h / 2), 3 * np.sin(angle), 1.0 + 0.03 * np.sin(2 * angle))
+        m[:, 2] += (10 * np.cos(angle), 7 * np.sin(angle))
+        moved = cv2.warpAffine(image_rgb, m, (w, h), borderMode=cv2.BORDER_REFLECT)
+        yield np.where(field[..., None], moved, 0).astype(np.uint8)
+
+
+def test_real_h264_video_with_b_frames_stores_every_frame_once_in_order(shared_data, tmp_path):
+    """A real H.264 file with B-frames (presentation order differs from decode order), decoded
+    with frame threads: every frame is stored once, in order, and at --target-fps 3 every other."""
+    video = _need(shared_data / "videos" / "colonoscopy-rgb-and-depth-side-by-side.mp4")
+    full, half = tmp_path / "full.zarr", tmp_path / "half.zarr"
+    for out, extra in ((full, ()), (half, ("--target-fps", 3))):
+        result = ingest("videos", "--root", video, "--out", out, "--size", 48, "--workers", 1, "--camera", "none", *extra)
+        assert result.exit_code == 0, result.stderr
+    clip_id = "videos-colonoscopy-rgb-and-depth-side-by-side"
+    clip, sub = Store(full).clip(clip_id), Store(half).clip(clip_id)
+    assert clip.n_frames == 600 and clip.attrs["fps"] == 6.0 and clip.attrs["crop"] == [96, 0, 192, 192]
+    np.testing.assert_array_equal(clip.read("frame_index"), np.arange(600))
+    # An independent decode: one thread, no timestamps, frames counted as they come out.
+    with av.open(str(video)) as container:
+        decoded = [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
+    assert len(decoded) == 600
+    for k in (0, 1, 2, 3, 299, 598, 599):
+        expected = cv2.resize(decoded[k][:, 96:288], (48, 48), interpolation=cv2.INTER_AREA)
+        np.testing.assert_array_equal(clip.read("rgb", k), expected)
+    assert sub.n_frames == 300 and sub.attrs["fps"] == 3.0 and sub.attrs["source_fps"] == 6.0
+    np.testing.assert_array_equal(sub.read("frame_index"), np.arange(0, 600, 2))
+    np.testing.assert_array_equal(sub.read("rgb"), clip.read("rgb")[::2])
+
+
+def test_valid_mask_follows_the_real_endomapper_field_through_its_real_calibration(shared_data, tmp_path):
+    """Frames inside EndoMapper's real 720x540 field mask, undistorted with the real
+    Kannala-Brandt calibration of that scope: the stored valid mask is the field carried
+    through the same crop and undistortion."""
+    from prism.pipeline.cameras import load_opencv_fisheye_yaml
+
+    border = cv2.imread(str(_need(shared_data / "endomapper" / "endoscopy_borders.png")), cv2.IMREAD_GRAYSCALE) > 0
+    camera = load_opencv_fisheye_yaml(_need(shared_data / "endomapper" / "kannala-brandt-settings.yaml"),
+                                      width=720, height=540)
+    rng = np.random.default_rng(5)
+    scene = cv2.GaussianBlur(rng.integers(40, 256, (540, 720, 3), dtype=np.uint8), (0, 0), 4)
+    video = tmp_path / "endomapper_field.avi"
+    with VideoWriter(video, 720, 540, 25) as writer:
+        for frame in _moving_inside(scene, border, 16):
+            writer.write(frame)
+    out, size = tmp_path / "s.zarr", 96
+    result = ingest("videos", "--root", video, "--out", out, "--size", size, "--workers", 1,
+                    "--camera", save_camera_yaml(camera, tmp_path / "kb.yaml"))
+    assert result.exit_code == 0, result.stderr
+    clip = Store(out).clip("videos-endomapper_field")
+    valid = clip.read("valid").astype(bool)
+    plan = plan_frames(720, 540, center_square_crop(720, 540), size, camera, paper_target_pinhole(size))
+    field = plan.label(border).astype(bool) & plan.geometric_valid.astype(bool)  # any overlap counts
+    inner = cv2.erode(plan.label(~border).astype(np.uint8) ^ 1, np.ones((5, 5), np.uint8)).astype(bool)
+    inner &= cv2.erode(plan.geometric_valid, np.ones((5, 5), np.uint8)).astype(bool)
+    assert inner.sum() > 0.5 * size * size
+    assert valid[~field].sum() == 0  # nothing outside the real field is valid
+    assert valid[inner].mean() > 0.99  # and all of it, away from the edge, is
+
+
+def test_real_c3vd_frame_ingests_with_the_real_calibration_poses_and_field_mask(shared_data, tmp_path):
+    """A C3VD sequence made of the real colour frame (moved inside the official field-of-view
+    mask), the real occlusion mask, the first poses of the real pose.txt and depth codes that are
+    valid inside the field only; the real calibration file beside it."""
+    color = cv2.imread(str(_need(shared_data / "c3vd" / "frame" / "0000_color.png")))
+    occlusion = cv2.imread(str(_need(shared_data / "c3vd" / "frame" / "0000_occlusion.png")), cv2.IMREAD_GRAYSCALE)
+    fov = cv2.imread(str(_need(shared_data / "c3vd" / "calibration" / "mask.png")), cv2.IMREAD_GRAYSCALE) > 0
+    calibration = _need(shared_data / "c3vd" / "calibration" / "cfhq190l_omnidirectional_values.txt")
+    pose_lines = _need(shared_data / "c3vd" / "cecum_t1_a" / "pose.txt").read_text().splitlines()[:10]
+    root = tmp_path / "c3vd"
+    (root / "calibration").mkdir(parents=True)
+    (root / "calibration" / calibration.name).write_bytes(calibration.read_bytes())
+    seq = root / "cecum_t1_a"
+    seq.mkdir()
+    depth_code = np.where(fov, 3000, 0).astype(np.uint16)  # 3000 / 65535 * 100 mm inside the field
+    rgb = cv2.cvtColor(color, cv2.COLOR_BGR2RGB)
+    for k, frame in enumerate(_moving_inside(rgb, fov, 10)):
+        assert cv2.imwrite(str(seq / f"{k:04d}_color.png"), cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+        assert cv2.imwrite(str(seq / f"{k:04d}_depth.tiff"), depth_code)
+        assert cv2.imwrite(str(seq / f"{k:04d}_occlusion.png"), occlusion)
+    (seq / "pose.txt").write_text("\n".join(pose_lines) + "\n")
+    out, size = tmp_path / "s.zarr", 96
+    result = ingest("c3vd", "--root", root, "--out", out, "--size", size, "--workers", 1)
+    assert result.exit_code == 0, result.stderr
+    clip = Store(out).clip("c3vd-cecum_t1_a")
+    assert clip.n_frames == 10 and clip.attrs["split"] == "train"
+    camera = load_c3vd_calibration(calibration)
+    assert clip.attrs["camera"] == camera.to_dict()
+    np.testing.assert_allclose(clip.read("pose"), read_poses(seq / "pose.txt"))
+    plan = plan_frames(1350, 1080, center_square_crop(1350, 1080), size, camera, paper_target_pinhole(size))
+    np.testing.assert_array_equal(clip.read("occlusion", 3), plan.label(occlusion))
+    np.testing.assert_array_equal(clip.read("rgb", 4), plan.rgb(cv2.imread(str(seq / "0004_color.png"))[..., ::-1]))
+    # Depth: nearest samples of the codes, so exactly the one valid value or 0, never a blend.
+    depth = clip.read("depth", 0)
+    assert set(np.unique(depth)) <= {0.0, np.float32(3000 / 65535 * 100)}
+    field = plan.label(fov).astype(bool) & plan.geometric_valid.astype(bool)
+    np.testing.assert_array_equal(depth > 0, plan.depth(fov.astype(np.float32)) > 0)
+    valid = clip.read("valid").astype(bool)
+    assert valid[~field].sum() == 0  # the official field of view bounds the valid mask
+    inner = cv2.erode((plan.label(~fov) == 0).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    inner &= cv2.erode(plan.geometric_valid, np.ones((5, 5), np.uint8)).astype(bool)
+    assert inner.sum() > 0.5 * size * size and valid[inner].mean() > 0.99

@@ -59,6 +59,23 @@ def test_overlays_inside_the_field_are_masked_and_the_scene_is_kept():
     assert valid[scene].mean() > 0.99  # the dark lumen and the moving texture stay
 
 
+def test_a_broad_saturated_highlight_that_stays_put_is_scene_not_text():
+    """A clipped-white highlight (colourless, bright, unchanged while the scope moves slowly:
+    the look of text) is a blob, not strokes: it stays valid while the text beside it is masked.
+    The real C3VD frame in tests/pipeline/test_ingest_real.py has such a band."""
+    frames, field, inset, text = _clip(20)
+    highlight = np.zeros((SIZE, SIZE), np.uint8)
+    cv2.ellipse(highlight, (62, 58), (14, 7), 20, 0, 360, 1, -1)  # 14 px thick at 96 px
+    highlight = highlight.astype(bool)
+    assert not (highlight & (inset | text)).any()
+    for frame in frames:
+        frame[highlight] = (252, 250, 249)
+    valid, info = _mask(frames)
+    assert info["overlays"] == "detected"
+    assert valid[cv2.erode(highlight.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)].all()
+    assert not valid[text].any() and not valid[inset].any()
+
+
 def test_geometric_validity_is_applied():
     frames, field, _, _ = _clip(12)
     geometric = np.ones((SIZE, SIZE), np.uint8)
