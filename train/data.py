@@ -16,6 +16,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from prism.pipeline.cameras import scaled_K
 from prism.pipeline.errors import InputError
 from prism.pipeline.store import Store, StoreError
 
@@ -85,18 +86,6 @@ def _map_as_uint8(maps: np.ndarray) -> np.ndarray:
     if maps.dtype == np.uint8:
         return maps
     return np.rint(np.clip(maps.astype(np.float32), 0.0, 1.0) * 255.0).astype(np.uint8)
-
-
-def _scaled_K(K: np.ndarray, old_hw: tuple[int, int], size: int) -> np.ndarray:
-    # Pixel-centre aware: a pixel centre u maps to (u + 0.5) * s - 0.5.
-    sx, sy = size / old_hw[1], size / old_hw[0]
-    out = K.copy()
-    out[0, 0] *= sx
-    out[0, 1] *= sx
-    out[1, 1] *= sy
-    out[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
-    out[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
-    return out
 
 
 class ManifestDataset(Dataset):
@@ -214,7 +203,7 @@ class ManifestDataset(Dataset):
         valid = info["valid"]
         sample["valid"] = (_resize(valid, size, nearest=True) if size is not None else valid)[None]
         K = info["K"]
-        sample["K"] = (_scaled_K(K, (height, width), size) if size is not None else K).astype(np.float32)
+        sample["K"] = (scaled_K(K, size / width, size / height) if size is not None else K).astype(np.float32)
         target = t
         if "depth" in info["arrays"]:
             depth = self._read(clip_id, "depth", target).astype(np.float32)

@@ -8,6 +8,7 @@ Pixels follow OpenCV (0-based, centres at integers); the camera frame is x right
 z forward.
 """
 
+from prism.pipeline.cameras._common import scaled_K
 from prism.pipeline.cameras.dicts import MODELS, camera_from_dict
 from prism.pipeline.cameras.kannala_brandt import KannalaBrandt
 from prism.pipeline.cameras.loaders import (
@@ -49,5 +50,6 @@ __all__ = [
     "pinhole_from_K",
     "remap_image",
     "save_camera_yaml",
+    "scaled_K",
     "target_pinhole",
 ]

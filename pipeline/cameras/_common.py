@@ -51,6 +51,26 @@ def scale_coordinate(c: float, s: float) -> float:
     return (c + 0.5) * s - 0.5
 
 
+def scaled_K(K: np.ndarray, sx: float, sy: float) -> np.ndarray:
+    """3x3 intrinsics (pixels) of the image resized by (sx, sy) = (W_new / W, H_new / H).
+
+    fx and the skew scale by sx, fy by sy, and the principal point by `scale_coordinate`
+    (pixel-centre convention, as `cv2.resize` and area pooling): the rule every camera model's
+    `scaled` follows, for a bare matrix (a stored clip's K). `train.geometry.scale_intrinsics`
+    is the same rule for batches of tensors.
+    """
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3):
+        raise InputError("K", f"expected a 3x3 matrix, got shape {K.shape}")
+    out = K.copy()
+    out[0, 0] *= sx
+    out[0, 1] *= sx
+    out[1, 1] *= sy
+    out[0, 2] = scale_coordinate(K[0, 2], sx)
+    out[1, 2] = scale_coordinate(K[1, 2], sy)
+    return out
+
+
 def scaled_size(owner: str, width: int, height: int, sx: float, sy: float) -> tuple[int, int]:
     """The image size after resizing by (sx, sy); raises unless it is a whole number of pixels.
 

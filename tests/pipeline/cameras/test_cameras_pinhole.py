@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from prism.pipeline.cameras import PinholeRadTan, hyperkvasir_default_camera, pinhole_from_K
+from prism.pipeline.cameras import PinholeRadTan, hyperkvasir_default_camera, pinhole_from_K, scaled_K
 from prism.pipeline.errors import InputError, ShapeError
 
 # A lens with every OpenCV term non-zero; k1 < 0 with small k2, k3 makes the radial map fold
@@ -116,6 +116,19 @@ def test_scaled_camera_projects_to_scaled_pixels():
     assert (half.width, half.height) == (320, 120)
     expected = (cam.project(pts) + 0.5) * np.array([0.5, 0.25]) - 0.5
     np.testing.assert_allclose(half.project(pts), expected, atol=1e-10)
+
+
+def test_scaled_K_of_a_bare_matrix_is_the_cameras_scaled_K_and_maps_pixel_centres():
+    cam = FULL
+    np.testing.assert_allclose(scaled_K(cam.K, 0.5, 0.25), cam.scaled(0.5, 0.25).K, atol=1e-12)
+    K = np.array([[300.0, 2.0, 160.0], [0.0, 310.0, 120.5], [0.0, 0.0, 1.0]])  # with skew
+    out = scaled_K(K, 0.3, 0.6)
+    # A point's pixel (u, v) = K x; after resizing, the same point lands at (u + 0.5) s - 0.5.
+    x = np.array([0.2, -0.1, 1.0])
+    u = K @ x
+    np.testing.assert_allclose(out @ x, [(u[0] + 0.5) * 0.3 - 0.5, (u[1] + 0.5) * 0.6 - 0.5, 1.0], atol=1e-12)
+    with pytest.raises(InputError, match="3x3"):
+        scaled_K(np.eye(4), 0.5, 0.5)
 
 
 def test_cropped_camera_projects_to_shifted_pixels():
