@@ -441,13 +441,18 @@ class Store:
     def begin_clip(self, clip_id: str, attrs: dict[str, Any], overwrite: bool = False) -> ClipWriter:
         """Start (or restart) writing clip `clip_id`.
 
-        An unfinished group left by an interrupted writer is removed and rewritten. A complete
-        clip is an error unless `overwrite` (the caller decides whether it is unchanged).
+        An unfinished group left by an interrupted writer, or one whose metadata is damaged, is
+        removed and rewritten. A complete clip is an error unless `overwrite` (the caller decides
+        whether it is unchanged).
         """
         self._require_writable()
         if "/" in clip_id or clip_id.startswith("."):
             raise InputError(clip_id, "a clip id may not contain '/' or start with '.'")
-        status = self.status(clip_id)
+        try:
+            status = self.status(clip_id)
+        except StoreError:  # damaged metadata: nothing in the group can be trusted
+            log.warning("%s: clip %s has damaged metadata; rewriting it", self.path, clip_id)
+            status = None
         if status == COMPLETE and not overwrite:
             raise StoreError(f"{self.path}: clip {clip_id!r} is complete; pass overwrite to rewrite it")
         self.delete_clip(clip_id)

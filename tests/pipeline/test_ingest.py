@@ -136,6 +136,19 @@ def test_truncated_video_fails_alone_and_a_rerun_retries_only_it(raw, tmp_path):
     assert retry.exit_code == 0 and "1 ingested (8 frames), 3 skipped" in retry.stdout
 
 
+def test_a_clip_with_damaged_metadata_is_named_by_readers_and_rewritten_by_a_rerun(raw, hk_store, tmp_path):
+    out = tmp_path / "s.zarr"
+    shutil.copytree(hk_store, out)
+    before = store_contents(out)
+    damaged = sorted((out / "clips").iterdir())[2]
+    (damaged / "zarr.json").write_text("{oops")
+    listed = runner.invoke(app, ["inspect", str(out)])
+    assert listed.exit_code == 2 and f"{damaged / 'zarr.json'}: not a readable Zarr group" in listed.stderr
+    rerun = ingest("hyperkvasir", "--root", raw / "hk", "--out", out, "--size", SIZE, "--workers", 1)
+    assert rerun.exit_code == 0 and "1 ingested (8 frames), 3 skipped" in rerun.stdout, rerun.output
+    assert store_contents(out) == before
+
+
 def test_label_file_with_a_missing_column_is_one_clear_error_and_the_store_is_untouched(raw, hk_store, tmp_path):
     root = tmp_path / "hk"
     shutil.copytree(raw / "hk", root)

@@ -109,6 +109,27 @@ def test_added_array_is_invisible_until_finished(tmp_path: Path):
     np.testing.assert_array_equal(clip.read("edge", 3), np.full((12, 10), 3))
 
 
+def test_status_and_has_read_the_metadata_files_and_name_a_damaged_one(tmp_path: Path):
+    store = Store(tmp_path / "s.zarr", mode="a")
+    _write_clip(store, "a", n=5)
+    _write_clip(store, "b", n=3)
+    assert store.status("a") == "complete" and store.status("nope") is None
+    clip = store.clip("a")
+    assert clip.has("rgb") and clip.has("frame_index") and not clip.has("depth") and not clip.has("rgb/c")
+    assert clip.array_names() == ["frame_index", "rgb"]
+    assert clip.array("rgb") is clip.array("rgb")  # opened once
+    meta = tmp_path / "s.zarr" / "clips" / "b" / "zarr.json"
+    meta.write_text("{oops")
+    with pytest.raises(StoreError, match=r"clips/b/zarr.json: not a readable Zarr group"):
+        store.status("b")
+    meta.write_text('{"zarr_format": 3, "node_type": "array"}')
+    with pytest.raises(StoreError, match=r"clips/b/zarr.json: not a Zarr group \(node_type 'array'\)"):
+        store.clip("b")
+    assert store.status("a") == "complete"  # the other clip is untouched
+    _write_clip(store, "b", n=2)  # a writer (ingest's rerun) replaces the damaged group
+    assert store.status("b") == "complete" and store.clip("b").n_frames == 2
+
+
 def test_added_array_of_wrong_length_is_refused(tmp_path: Path):
     store = Store(tmp_path / "s.zarr", mode="a")
     _write_clip(store, "a", n=5)
