@@ -106,7 +106,7 @@ def to_uint8(maps: np.ndarray) -> np.ndarray:
 
 def valid_scale(valid: np.ndarray) -> np.ndarray:
     """(H, W) float32: 255 inside the valid mask, 0 outside (see `quantised_maps`)."""
-    return np.where(valid > 0, np.float32(255.0), np.float32(0.0)).astype(np.float32)
+    return np.where(valid > 0, np.float32(255.0), np.float32(0.0))
 
 
 def quantised_maps(extractor: Extractor, frames: np.ndarray, valid: np.ndarray, scale: np.ndarray) -> np.ndarray:
