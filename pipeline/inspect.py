@@ -7,7 +7,10 @@ from typing import Any, Sequence
 
 import zarr
 
-from prism.pipeline.store import COMPLETE, Store
+from prism.pipeline.store import COMPLETE, Store, StoreError
+
+#: The status of a clip whose group metadata cannot be read (ingest's rerun rewrites it).
+DAMAGED = "damaged"
 
 #: Table columns, in order, with their headings.
 COLUMNS = (("clip", "clip"), ("dataset", "dataset"), ("frames", "frames"), ("size", "size"), ("fps", "fps"),
@@ -25,15 +28,24 @@ def describe_store(path: str | Path) -> dict:
     """A JSON-able description of a store: its schema and one row per clip (complete or not).
 
     Row fields: clip, dataset, frames (None while unfinished), size "HxW", fps, bbps
-    ({"category", "score"} or None), split, arrays (names of the complete arrays), status.
+    ({"category", "score"} or None), split, arrays (names of the complete arrays), status
+    ("complete", "writing", ... or "damaged" with the reason in `problem`). The listing goes on
+    past a damaged clip; `damaged` lists their reasons.
 
     Raises:
         StoreError: no store at `path`.
     """
     store = Store(path)
     rows = []
+    damaged = []
     for clip_id in store.all_clip_ids():
-        status = store.status(clip_id)
+        try:
+            status = store.status(clip_id)
+        except StoreError as exc:
+            damaged.append(str(exc))
+            rows.append({"clip": clip_id, "dataset": None, "frames": None, "size": None, "fps": None, "bbps": None,
+                         "split": None, "arrays": [], "status": DAMAGED, "problem": str(exc)})
+            continue
         if status == COMPLETE:
             clip = store.clip(clip_id)
             attrs = clip.attrs
@@ -61,6 +73,7 @@ def describe_store(path: str | Path) -> dict:
         "clips": rows,
         "complete": sum(1 for r in rows if r["status"] == COMPLETE),
         "frames": sum(r["frames"] or 0 for r in rows),
+        "damaged": damaged,
     }
 
 

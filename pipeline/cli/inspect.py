@@ -41,11 +41,15 @@ def inspect(
         info = describe_store(target)
         if as_json:
             typer.echo(json.dumps(info, indent=2))
-            return
-        typer.echo(f"{info['store']}: {info['schema']}, {info['complete']} complete clip(s) of "
-                   f"{len(info['clips'])}, {info['frames']} frames")
-        if info["clips"]:
-            typer.echo(format_table(info["clips"]))
+        else:
+            typer.echo(f"{info['store']}: {info['schema']}, {info['complete']} complete clip(s) of "
+                       f"{len(info['clips'])}, {info['frames']} frames")
+            if info["clips"]:
+                typer.echo(format_table(info["clips"]))
+        for problem in info["damaged"]:
+            typer.echo(f"error: {problem}; rerun the ingest that wrote it to rewrite the clip", err=True)
+        if info["damaged"]:
+            raise typer.Exit(1)
         return
     if target.is_file() and target.suffix.lower() == ".json":
         _inspect_manifest(target, as_json)

@@ -18,6 +18,7 @@ from prism.pipeline.cli.app import app
 from prism.pipeline.provenance import content_hash
 from prism.pipeline.store import Store
 from prism.pipeline.version import __version__
+from tests.cli_errors import assert_one_error_line
 from tests.pipeline.ingest_fixtures import render_tube, store_contents, tube_pose, write_layout
 
 runner = CliRunner()
@@ -143,7 +144,16 @@ def test_a_clip_with_damaged_metadata_is_named_by_readers_and_rewritten_by_a_rer
     damaged = sorted((out / "clips").iterdir())[2]
     (damaged / "zarr.json").write_text("{oops")
     listed = runner.invoke(app, ["inspect", str(out)])
-    assert listed.exit_code == 2 and f"{damaged / 'zarr.json'}: not a readable Zarr group" in listed.stderr
+    # The listing goes on: the damaged clip is a row of its own and the one error line names it.
+    assert listed.exit_code == 1 and "3 complete clip(s) of 4" in listed.stdout
+    assert f"{damaged.name}  " in listed.stdout and "damaged" in listed.stdout
+    error = assert_one_error_line(listed, (str(damaged / "zarr.json"), "not a readable Zarr group"))
+    assert "rerun the ingest" in error
+    as_json = runner.invoke(app, ["inspect", str(out), "--json"])
+    assert as_json.exit_code == 1
+    rows = {r["clip"]: r for r in json.loads(as_json.stdout)["clips"]}
+    assert rows[damaged.name]["status"] == "damaged" and "zarr.json" in rows[damaged.name]["problem"]
+    assert sum(r["status"] == "complete" for r in rows.values()) == 3
     rerun = ingest("hyperkvasir", "--root", raw / "hk", "--out", out, "--size", SIZE, "--workers", 1)
     assert rerun.exit_code == 0 and "1 ingested (8 frames), 3 skipped" in rerun.stdout, rerun.output
     assert store_contents(out) == before
