@@ -1,6 +1,6 @@
 """Ingest benchmark: ratios measured side by side in one run, on a synthetic Hyper-Kvasir-like set.
 
-    python bench/ingest.py [--clips 4] [--frames 250] [--repeat 3] [--work DIR]
+    python bench/ingest.py [--clips 4] [--frames 250] [--repeat 3] [--work DIR] [--h264]
 
 Measures, on the same 720x576 AVI files (MPEG-4 Part 2, yuv420p, about 15 Mbit/s: the sensor
 noise of the synthetic frames), wall time and CPU time (all threads and worker processes):
@@ -22,7 +22,10 @@ noise of the synthetic frames), wall time and CPU time (all threads and worker p
 - ingest CPU per frame vs decode-only CPU per frame: the time ratio a machine whose cores are
   all busy in both runs tends to (info);
 - peak memory (max RSS of a fresh process) ingesting one clip 10x longer than another:
-  target <= 1.2x.
+  target <= 1.2x;
+- with `--h264`, ingest time vs decode-only on the same set re-encoded as H.264 (libx264, crf
+  18), for information: Hyper-Kvasir does not document its codec, and the ratio depends on how
+  much decoding costs against ingest's own work.
 
 Runs are interleaved (a burst of load elsewhere hits every variant alike) and each figure is the
 median of `--repeat` runs. Results are printed and written as JSON to bench/out/ingest.json.
@@ -94,6 +97,31 @@ def ingest_once(root: Path, store: Path, workers: int, threads: int | None = Non
     if not summary.ok:
         raise SystemExit(f"ingest failed: {[r.message for r in summary.results if r.status != 'ingested']}")
     return summary.frames, seconds, cpu
+
+
+def transcode_h264(source_root: Path, target_root: Path, crf: int = 18) -> list[Path]:
+    """A copy of the Hyper-Kvasir-like tree with every video re-encoded as H.264 (libx264, `crf`,
+    preset medium) in the same file names: how much the codec moves the decode-only ratio."""
+    if not target_root.exists():
+        tmp_root = target_root.with_name(target_root.name + ".partial")
+        shutil.rmtree(tmp_root, ignore_errors=True)
+        shutil.copytree(source_root, tmp_root)
+        for path in _videos(tmp_root):
+            encoded = path.with_name(path.stem + ".h264.avi")
+            with av.open(str(path)) as source, av.open(str(encoded), "w") as target:
+                stream = target.add_stream("libx264", rate=source.streams.video[0].average_rate)
+                stream.width, stream.height = SIZE
+                stream.pix_fmt = "yuv420p"
+                stream.options = {"crf": str(crf), "preset": "medium"}
+                for frame in source.decode(video=0):
+                    frame.pts = None
+                    for packet in stream.encode(frame):
+                        target.mux(packet)
+                for packet in stream.encode():
+                    target.mux(packet)
+            encoded.replace(path)
+        tmp_root.rename(target_root)
+    return _videos(target_root)
 
 
 def pool_startup(workers: int) -> tuple[float, float]:
@@ -264,6 +292,8 @@ def main() -> None:
     parser.add_argument("--memory-frames", type=int, default=150, help="frames of the short clip (the long: 10x)")
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--work", type=Path, default=None, help="working folder (default: a temporary one)")
+    parser.add_argument("--h264", action="store_true",
+                        help="also time decode-only and ingest on an H.264 copy of the set (info)")
     args = parser.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="prism-bench-ingest-"))
     work.mkdir(parents=True, exist_ok=True)
@@ -286,6 +316,12 @@ def main() -> None:
         "ingest_w1_serial": lambda: ingest_once(raw, work / "w1.zarr", 1, threads=1, overlap=False),
         "ingest_w2_serial": lambda: ingest_once(raw, work / "w2.zarr", 2, threads=1, overlap=False),
     }
+    if args.h264:
+        h264_root = work / "hk_h264"
+        print(f"re-encoding the set as H.264 into {h264_root} ...", flush=True)
+        h264_videos = transcode_h264(raw, h264_root)
+        variants["decode_only_h264"] = lambda: decode_only(h264_videos, rgb=False, threads=w1_threads)
+        variants["ingest_w1_h264"] = lambda: ingest_once(h264_root, work / "w1_h264.zarr", 1)
     timings: dict[str, list[tuple[int, float, float]]] = {k: [] for k in variants}
     for _ in range(args.repeat):
         for key, run in variants.items():
@@ -333,12 +369,15 @@ def main() -> None:
         "speedup_workers_2_vs_1_less_pool_startup": results["frames"] / w2_seconds_less_startup / fps("ingest_w1"),
         "memory_long_vs_short": kb_long / kb_short,
     }
+    if args.h264:
+        ratios["ingest_time_vs_decode_only_h264"] = fps("decode_only_h264") / fps("ingest_w1_h264")
     targets = {"ingest_time_vs_decode_only": "<= 1.5", "ingest_time_vs_decode_rgb": "(info)",
                "ingest_cpu_vs_decode_only_cpu": "(info)", "speedup_vs_reference": ">= 3",
                "speedup_workers_2_vs_1": ">= 1.7",
                "speedup_workers_2_vs_1_bound": "(info: min(2, cores) / cores one worker can use)",
                "speedup_workers_2_vs_1_one_thread_per_job": "(info)",
-               "speedup_workers_2_vs_1_less_pool_startup": "(info)", "memory_long_vs_short": "<= 1.2"}
+               "speedup_workers_2_vs_1_less_pool_startup": "(info)", "memory_long_vs_short": "<= 1.2",
+               "ingest_time_vs_decode_only_h264": "(info: the same set as H.264)"}
     results["ratios"] = ratios
     print(f"\n{results['frames']} frames of {SIZE[0]}x{SIZE[1]} -> 288x288, {cpus} CPU(s), "
           f"load average {results['load_average'][0]:.1f} during the run; medians of {args.repeat} "
