@@ -272,7 +272,7 @@ class Clip:
         """True when array `name` exists and its writer finished it."""
         # The array's metadata file, looked up directly: listing the group through Zarr costs a
         # few milliseconds a call, and readers ask per block.
-        if "/" in name or not (self.folder / name / "zarr.json").is_file():
+        if not name or name in (".", "..") or "/" in name or not (self.folder / name / "zarr.json").is_file():
             return False
         status = self.group.attrs.get("arrays", {}).get(name, {}).get("status")
         # Arrays written whole by the clip writer (valid, frame_index) have no per-array status.

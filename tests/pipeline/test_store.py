@@ -116,6 +116,7 @@ def test_status_and_has_read_the_metadata_files_and_name_a_damaged_one(tmp_path:
     assert store.status("a") == "complete" and store.status("nope") is None
     clip = store.clip("a")
     assert clip.has("rgb") and clip.has("frame_index") and not clip.has("depth") and not clip.has("rgb/c")
+    assert not any(clip.has(odd) for odd in ("", ".", ".."))  # '..' would be the clips group itself
     assert clip.array_names() == ["frame_index", "rgb"]
     assert clip.array("rgb") is clip.array("rgb")  # opened once
     meta = tmp_path / "s.zarr" / "clips" / "b" / "zarr.json"
