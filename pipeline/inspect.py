@@ -37,25 +37,24 @@ def describe_store(path: str | Path) -> dict:
     """
     store = Store(path)
     rows = []
-    damaged = []
     for clip_id in store.all_clip_ids():
+        problem = None
         try:
             status = store.status(clip_id)
         except StoreError as exc:
-            damaged.append(str(exc))
-            rows.append({"clip": clip_id, "dataset": None, "frames": None, "size": None, "fps": None, "bbps": None,
-                         "split": None, "arrays": [], "status": DAMAGED, "problem": str(exc)})
-            continue
+            status, problem = DAMAGED, str(exc)
         if status == COMPLETE:
             clip = store.clip(clip_id)
             attrs = clip.attrs
             arrays = clip.array_names()
+        elif status == DAMAGED:
+            attrs, arrays = {}, []
         else:
             group = zarr.open_group(str(store.path / "clips" / clip_id), mode="r")
             attrs = dict(group.attrs)
             arrays = []
         size = attrs.get("size")
-        rows.append({
+        row = {
             "clip": clip_id,
             "dataset": attrs.get("dataset"),
             "frames": attrs.get("n_frames") if status == COMPLETE else None,
@@ -65,7 +64,10 @@ def describe_store(path: str | Path) -> dict:
             "split": attrs.get("split"),
             "arrays": arrays,
             "status": status,
-        })
+        }
+        if problem is not None:
+            row["problem"] = problem
+        rows.append(row)
     return {
         "store": str(store.path),
         "schema": store.root.attrs.get("schema"),
@@ -73,7 +75,7 @@ def describe_store(path: str | Path) -> dict:
         "clips": rows,
         "complete": sum(1 for r in rows if r["status"] == COMPLETE),
         "frames": sum(r["frames"] or 0 for r in rows),
-        "damaged": damaged,
+        "damaged": [r["problem"] for r in rows if r["status"] == DAMAGED],
     }
 
 
