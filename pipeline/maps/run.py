@@ -97,13 +97,6 @@ def check_request(request: MapsRequest) -> None:
 READ_BLOCK_FRAMES = 32
 
 
-def to_uint8(maps: np.ndarray) -> np.ndarray:
-    """(B, H, W) maps in [0, 1] -> uint8 at 1/255 steps (round half to even)."""
-    # uint8 at 1/255 steps: 4x smaller than float32 and finer than any map is accurate.
-    scaled = np.multiply(maps, 255.0, dtype=np.float32)
-    return np.rint(scaled, out=scaled).astype(np.uint8)
-
-
 def valid_scale(valid: np.ndarray) -> np.ndarray:
     """(H, W) float32: 255 inside the valid mask, 0 outside (see `quantised_maps`)."""
     return np.where(valid > 0, np.float32(255.0), np.float32(0.0))
@@ -112,9 +105,11 @@ def valid_scale(valid: np.ndarray) -> np.ndarray:
 def quantised_maps(extractor: Extractor, frames: np.ndarray, valid: np.ndarray, scale: np.ndarray) -> np.ndarray:
     """The stored form of `extractor(frames, valid)`: uint8 at 1/255 steps, masked.
 
-    Byte for byte `to_uint8(extractor(frames, valid))` (x * 1 * 255 and x * 255 are the same
-    float32 product), in four passes over the maps instead of six: on a 3 ms classical
-    extractor the temporaries were a visible share of the stage's overhead.
+    uint8 at 1/255 steps is 4x smaller than float32 and finer than any map is accurate. The rule
+    is: clip to [0, 1], zero outside the valid mask, x 255 in float32, round half to even. Here
+    the mask and the scale are one product (x * 1 * 255 and x * 255 are the same float32
+    product), four passes over the maps instead of six: on a 3 ms classical extractor the
+    temporaries were a visible share of the stage's overhead.
 
     Args:
         frames: (B, H, W, 3) uint8 RGB.

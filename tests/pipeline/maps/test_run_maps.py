@@ -17,7 +17,6 @@ from prism.pipeline.maps.run import (
     maps_for_clip,
     quantised_maps,
     run_maps,
-    to_uint8,
     valid_scale,
 )
 from prism.pipeline.store import Store
@@ -54,6 +53,12 @@ def test_maps_are_written_masked_with_provenance(tmp_path: Path):
     assert info["encoding"].startswith("uint8")
 
 
+def _plain_rule(extractor, frames, valid) -> np.ndarray:
+    """The stored encoding step by step: the extractor's masked [0, 1] maps, x 255, round half to even."""
+    scaled = np.multiply(extractor(frames, valid), 255.0, dtype=np.float32)
+    return np.rint(scaled, out=scaled).astype(np.uint8)
+
+
 def test_quantised_maps_equal_the_plain_rule_byte_for_byte():
     """The fused masking and quantisation give what clip -> mask -> x 255 -> round gives, on
     values outside [0, 1], exact halves (0.5 / 255 rounds to even) and float64 output."""
@@ -65,7 +70,7 @@ def test_quantised_maps_equal_the_plain_rule_byte_for_byte():
     for dtype in (np.float32, np.float64):
         output = raw.astype(dtype)  # the same array every call, as a caching extractor might return
         extractor = Extractor("edge", {}, lambda f, v, out=output: out)
-        expected = to_uint8(extractor(frames, valid))
+        expected = _plain_rule(extractor, frames, valid)
         got = quantised_maps(extractor, frames, valid, valid_scale(valid))
         assert got.dtype == np.uint8 and np.array_equal(got, expected)
         assert not got[:, valid == 0].any() and got.max() == 255
