@@ -23,8 +23,10 @@ Why these filters:
 
 from __future__ import annotations
 
+import json
 import logging
 import math
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -197,8 +199,26 @@ class FramePlan:
         return None if self.target is None else np.asarray(self.target.K, dtype=np.float64)
 
 
+#: Plans kept for reuse: the clips of a dataset mostly share one camera, crop and size.
+PLAN_CACHE_SIZE = 4
+_plans: "OrderedDict[str, FramePlan]" = OrderedDict()
+
+
+def _plan_key(width: int, height: int, crop: Crop, size: int, camera: Any, target: Any) -> str | None:
+    """A key naming the plan exactly (the cameras' full parameters), or None when a camera
+    cannot describe itself (then the plan is built every time)."""
+    try:
+        cams = [None if c is None else {"type": type(c).__qualname__, **c.to_dict()} for c in (camera, target)]
+        return json.dumps([width, height, crop.to_list(), size, *cams], sort_keys=True)
+    except (AttributeError, TypeError, ValueError):
+        return None
+
+
 def plan_frames(width: int, height: int, crop: Crop, size: int, camera: Any = None, target: Any = None) -> FramePlan:
-    """Precompute the per-clip tables.
+    """The per-clip tables, built once for each (frame size, crop, size, cameras) and reused.
+
+    Building the remap tables costs ~15 ms, as much as a hundred frames' resampling; the clips
+    of a dataset recorded with one camera share them. A plan's arrays are read-only.
 
     Args:
         width, height: source frame size, pixels.
@@ -211,6 +231,22 @@ def plan_frames(width: int, height: int, crop: Crop, size: int, camera: Any = No
     Raises:
         InputError: the crop is not a square inside the frame, or the target has the wrong size.
     """
+    key = _plan_key(width, height, crop, size, camera, target)
+    if key is not None and key in _plans:
+        _plans.move_to_end(key)
+        return _plans[key]
+    plan = _build_plan(width, height, crop, size, camera, target)
+    if key is not None:
+        for value in (plan.geometric_valid, *(plan._rgb_maps or ()), *(plan._label_maps or ()),
+                      *(plan._depth_maps or ())):
+            value.flags.writeable = False
+        _plans[key] = plan
+        while len(_plans) > PLAN_CACHE_SIZE:
+            _plans.popitem(last=False)
+    return plan
+
+
+def _build_plan(width: int, height: int, crop: Crop, size: int, camera: Any, target: Any) -> FramePlan:
     from prism.pipeline.cameras import build_remap, convert_maps_fixed_point
 
     if crop.w != crop.h or crop.x0 < 0 or crop.y0 < 0 or crop.x0 + crop.w > width or crop.y0 + crop.h > height:

@@ -369,7 +369,10 @@ class _ClipWriter:
         size = plan.size
         self.plan = plan
         self.writer = store.begin_clip(source.clip_id, initial, overwrite=True)
-        self.rgb = self.writer.frame_array("rgb", (size, size, 3), np.uint8)
+        # Colour frames are stored uncompressed: camera noise leaves lz4 nothing to find (real
+        # Hyper-Kvasir, C3VD and SegCol frames at 288 px shrink by 0-5%), and compressing them
+        # cost a tenth of ingest's CPU.
+        self.rgb = self.writer.frame_array("rgb", (size, size, 3), np.uint8, compress=False)
         self.depth = self.writer.frame_array("depth", (size, size), np.float32) if first.depth is not None else None
         self.occlusion = (self.writer.frame_array("occlusion", (size, size), np.uint8)
                           if first.occlusion is not None else None)

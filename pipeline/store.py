@@ -62,6 +62,12 @@ def _shuffled_compressor() -> BloscCodec:
     return BloscCodec(cname="lz4", clevel=5, shuffle="shuffle")
 
 
+def _stored_raw() -> BloscCodec:
+    # Blosc at level 0 copies the bytes behind a 16-byte header: the shard layout stays the
+    # same as the compressed arrays' (one reader and writer for all), at the cost of a memcpy.
+    return BloscCodec(cname="lz4", clevel=0, shuffle="noshuffle")
+
+
 def _jsonable(value: Any) -> Any:
     """Convert numpy scalars and arrays inside attrs to plain JSON types."""
     if isinstance(value, dict):
@@ -80,8 +86,9 @@ def _jsonable(value: Any) -> Any:
 class FrameArrayWriter:
     """Streams frames into one [N, ...] array, one shard at a time.
 
-    The array grows as frames arrive (the length of a video is known only after decoding it);
-    frames are buffered until a shard is full, so each shard file is written exactly once.
+    The length of a video is known only after decoding it: the array's recorded length is set
+    when it is closed (through Zarr, it grows as frames arrive); frames are buffered until a
+    shard is full, so each shard file is written exactly once.
     """
 
     def __init__(self, array: zarr.Array, shard_frames: int):
@@ -117,14 +124,17 @@ class FrameArrayWriter:
         if not self._buffer:
             return
         start, stop = self._written, self._written + len(self._buffer)
-        if self._array.shape[0] < stop:
-            # Grow a whole shard at a time so resizing is rare.
-            new_len = -(-stop // self._shard_frames) * self._shard_frames
-            self._array.resize((new_len, *self.frame_shape))
         if self._files is not None:
+            # Shard files do not depend on the array's recorded shape, so the shape is written
+            # once, at `close` (a resize through Zarr costs ~2 ms; a long video has hundreds of
+            # shards). Until then the clip is not complete, and no reader looks at it.
             # start is a multiple of the shard length: only the last shard is ever partial.
             self._files.write(start // self._shard_frames, self._buffer)
         else:
+            if self._array.shape[0] < stop:
+                # Grow a whole shard at a time so resizing is rare.
+                new_len = -(-stop // self._shard_frames) * self._shard_frames
+                self._array.resize((new_len, *self.frame_shape))
             self._array[start:stop] = np.stack(self._buffer)
         self._written = stop
         self._buffer = []
@@ -152,9 +162,12 @@ class ClipWriter:
         frame_shape: Sequence[int],
         dtype: Any,
         shard_frames: int = DEFAULT_SHARD_FRAMES,
+        compress: bool = True,
     ) -> FrameArrayWriter:
-        """Create a per-frame array `name` of shape [N, *frame_shape]; returns its writer."""
-        writer = _create_frame_array(self.group, name, frame_shape, dtype, shard_frames)
+        """Create a per-frame array `name` of shape [N, *frame_shape]; returns its writer.
+
+        `compress=False` stores the chunks' bytes as they are (for data lz4 cannot shrink)."""
+        writer = _create_frame_array(self.group, name, frame_shape, dtype, shard_frames, compress=compress)
         self._frame_arrays[name] = writer
         return writer
 
@@ -186,7 +199,7 @@ class ClipWriter:
 
 def _create_frame_array(
     group: zarr.Group, name: str, frame_shape: Sequence[int], dtype: Any, shard_frames: int,
-    expected_frames: int = 0,
+    expected_frames: int = 0, compress: bool = True,
 ) -> FrameArrayWriter:
     """A per-frame array; `expected_frames` (when the length is known, as for maps) sizes it
     up front, which saves a metadata rewrite per shard (each a few ms through Zarr)."""
@@ -198,7 +211,8 @@ def _create_frame_array(
         dtype=dtype,
         chunks=(1, *frame_shape),
         shards=(shard_frames, *frame_shape),
-        compressors=_compressor() if dtype.itemsize == 1 else _shuffled_compressor(),
+        compressors=(_stored_raw() if not compress else _compressor() if dtype.itemsize == 1
+                     else _shuffled_compressor()),
         fill_value=0,
         overwrite=True,
         # Frames are never all fill value in practice; zarr's per-chunk "is it empty?" check

@@ -144,8 +144,10 @@ class ValidMaskAccumulator:
         if n <= 1:
             return np.zeros_like(lit)
         best = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-        points = cv2.findNonZero((labels == best).astype(np.uint8))
-        hull = cv2.convexHull(points)
+        # The hull of a region is the hull of its outer boundary's pixels (an inner pixel is
+        # never a hull vertex): the same polygon as from every pixel, from a few hundred points.
+        contours, _ = cv2.findContours((labels == best).astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+        hull = cv2.convexHull(np.concatenate(contours))
         field = np.zeros_like(lit)
         cv2.fillConvexPoly(field, hull, 1)
         return field

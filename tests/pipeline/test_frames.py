@@ -109,3 +109,32 @@ def test_plan_rejects_a_crop_outside_the_frame_and_a_camera_of_another_size():
     with pytest.raises(InputError, match="describes 50x40 frames"):
         plan_frames(100, 80, Crop(10, 0, 80, 80), 32, PinholeRadTan(50, 40, 40.0, 40.0, 25.0, 20.0),
                     paper_target_pinhole(32))
+
+
+def test_plans_are_reused_for_the_same_camera_and_rebuilt_for_another():
+    from prism.pipeline import frames
+
+    frames._plans.clear()
+    camera = PinholeRadTan(640, 480, 300.0, 300.0, 320.0, 240.0, k1=-0.2)
+    crop = center_square_crop(640, 480)
+    first = plan_frames(640, 480, crop, 96, camera, paper_target_pinhole(96))
+    same = plan_frames(640, 480, crop, 96, PinholeRadTan(640, 480, 300.0, 300.0, 320.0, 240.0, k1=-0.2),
+                       paper_target_pinhole(96))
+    assert same is first
+    other = plan_frames(640, 480, crop, 96, PinholeRadTan(640, 480, 300.0, 300.0, 320.0, 240.0, k1=-0.1),
+                        paper_target_pinhole(96))
+    assert other is not first
+    assert not np.array_equal(other._label_maps[0], first._label_maps[0])
+    # A shared plan cannot be changed by one clip behind the others' backs.
+    with pytest.raises(ValueError):
+        first.geometric_valid[0, 0] = 0
+    # What a reused plan produces is what a freshly built one produces.
+    image = np.random.default_rng(0).integers(0, 256, size=(480, 640, 3), dtype=np.uint8)
+    frames._plans.clear()
+    fresh = plan_frames(640, 480, crop, 96, camera, paper_target_pinhole(96))
+    assert fresh is not first
+    np.testing.assert_array_equal(fresh.rgb(image), first.rgb(image))
+    for k in range(2 * frames.PLAN_CACHE_SIZE):
+        plan_frames(640, 480, crop, 96, PinholeRadTan(640, 480, 300.0 + k, 300.0, 320.0, 240.0),
+                    paper_target_pinhole(96))
+    assert len(frames._plans) == frames.PLAN_CACHE_SIZE

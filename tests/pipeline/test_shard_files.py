@@ -28,16 +28,17 @@ def _frames(dtype, shape, n: int, seed: int = 0) -> np.ndarray:
     return (rng.integers(0, 8, size=(n, *shape)) * 30).astype(dtype)
 
 
-@pytest.mark.parametrize("name, shape, dtype, n", [
-    ("rgb", (12, 10, 3), np.uint8, 10),      # two full shards of 4 and a partial one
-    ("depth", (12, 10), np.float32, 8),      # full shards only, shuffled compressor
-    ("edge_label", (7, 9), np.uint8, 3),     # one partial shard
+@pytest.mark.parametrize("name, shape, dtype, n, compress", [
+    ("rgb", (12, 10, 3), np.uint8, 10, True),     # two full shards of 4 and a partial one
+    ("rgb", (12, 10, 3), np.uint8, 10, False),    # stored as they are (Blosc level 0)
+    ("depth", (12, 10), np.float32, 8, True),     # full shards only, shuffled compressor
+    ("edge_label", (7, 9), np.uint8, 3, True),    # one partial shard
 ])
-def test_direct_shards_are_byte_for_byte_the_files_zarr_writes(tmp_path, name, shape, dtype, n):
+def test_direct_shards_are_byte_for_byte_the_files_zarr_writes(tmp_path, name, shape, dtype, n, compress):
     frames = _frames(dtype, shape, n)
     for kind in ("direct", "zarr"):
         writer = Store(tmp_path / f"{kind}.zarr", "a").begin_clip("c", {})
-        array = writer.frame_array(name, shape, dtype, shard_frames=4)
+        array = writer.frame_array(name, shape, dtype, shard_frames=4, compress=compress)
         assert array._files is not None  # the store's layout is the one written directly
         if kind == "zarr":
             array._files = None

@@ -36,6 +36,44 @@ def test_frames_round_trip_across_partial_shards(tmp_path: Path):
     np.testing.assert_array_equal(clip.read("frame_index"), np.arange(10))
 
 
+def test_a_streamed_array_records_its_length_once_when_closed(tmp_path: Path, monkeypatch):
+    # Each shape change is a metadata rewrite through Zarr (milliseconds); a long video has
+    # hundreds of shards, so the length is written once, at the end.
+    resizes = []
+    original = zarr.Array.resize
+    monkeypatch.setattr(zarr.Array, "resize", lambda self, shape: (resizes.append(shape), original(self, shape))[1])
+    store = Store(tmp_path / "s.zarr", mode="a")
+    writer = store.begin_clip("a", {}, overwrite=True)
+    rgb = writer.frame_array("rgb", (6, 5, 3), np.uint8, shard_frames=4, compress=False)
+    frames = np.random.default_rng(1).integers(0, 256, size=(41, 6, 5, 3), dtype=np.uint8)
+    for frame in frames:
+        rgb.append(frame)
+    assert resizes == []
+    writer.finish({})
+    assert resizes == [(41, 6, 5, 3)]
+    clip = Store(tmp_path / "s.zarr").clip("a")
+    assert clip.array("rgb").shape == (41, 6, 5, 3)
+    np.testing.assert_array_equal(clip.read("rgb"), frames)
+    np.testing.assert_array_equal(clip.read("rgb", [40, 3, 4]), frames[[40, 3, 4]])
+
+
+def test_uncompressed_frames_are_stored_as_their_bytes(tmp_path: Path):
+    store = Store(tmp_path / "s.zarr", mode="a")
+    writer = store.begin_clip("a", {}, overwrite=True)
+    flat = np.full((1, 16, 16, 3), 9, np.uint8)  # lz4 would shrink this to a few bytes
+    for name, compress in (("raw", False), ("packed", True)):
+        array = writer.frame_array(name, (16, 16, 3), np.uint8, shard_frames=4, compress=compress)
+        array.append(flat[0])
+    writer.finish({})
+    folder = Store(tmp_path / "s.zarr").clip("a").folder
+    sizes = {name: sum(p.stat().st_size for p in (folder / name / "c").rglob("*") if p.is_file())
+             for name in ("raw", "packed")}
+    index = 4 * 16 + 4  # (offset, length) uint64 per chunk of the shard, and its crc32c
+    assert sizes["raw"] == flat.nbytes + 16 + index  # the bytes behind Blosc's 16-byte header
+    assert sizes["packed"] < flat.nbytes // 4
+    np.testing.assert_array_equal(Store(tmp_path / "s.zarr").clip("a").read("raw"), flat)
+
+
 def test_root_records_schema_and_reader_rejects_other_schemas(tmp_path: Path):
     Store(tmp_path / "s.zarr", mode="a")
     assert zarr.open_group(str(tmp_path / "s.zarr"), mode="r").attrs["schema"] == STORE_SCHEMA

@@ -99,3 +99,19 @@ def test_too_few_frames_skip_overlay_detection():
     frames, _, _, _ = _clip(3)
     _, info = _mask(frames)
     assert info["overlays"].startswith("skipped: 3 distinct frames")
+
+
+def test_the_field_is_the_convex_hull_of_every_pixel_of_the_largest_lit_region():
+    # Reference: the hull of all the region's pixels (what the boundary-only hull must equal).
+    rng = np.random.default_rng(3)
+    for _ in range(25):
+        lit = np.zeros((80, 90), np.uint8)
+        for _ in range(int(rng.integers(1, 5))):
+            cv2.ellipse(lit, (int(rng.integers(0, 90)), int(rng.integers(0, 80))),
+                        (int(rng.integers(3, 40)), int(rng.integers(3, 40))), float(rng.uniform(0, 180)), 0, 360, 1, -1)
+        lit[rng.random(lit.shape) < 0.1] = 0  # holes: the hull fills them
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(lit, connectivity=8)
+        largest = (labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))).astype(np.uint8)
+        expected = np.zeros_like(lit)
+        cv2.fillConvexPoly(expected, cv2.convexHull(cv2.findNonZero(largest)), 1)
+        np.testing.assert_array_equal(ValidMaskAccumulator._field(lit != 0), expected)
