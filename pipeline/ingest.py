@@ -31,7 +31,7 @@ import queue
 import sys
 import threading
 import time
-from contextlib import closing
+from contextlib import closing, contextmanager
 from dataclasses import asdict, dataclass, field
 from fractions import Fraction
 from pathlib import Path
@@ -614,6 +614,21 @@ def _context():
     return multiprocessing.get_context("spawn")
 
 
+@contextmanager
+def _opencv_threads(n: int):
+    """OpenCV's thread count set to `n` for the block, then restored. Ingest runs its stages on
+    threads of its own; OpenCV's pool splitting each small remap on top of them only spins
+    (measured: ~0.3 ms of CPU a frame in sched_yield, and slower)."""
+    import cv2
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(n)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
+
+
 def decoder_threads(workers: int) -> int:
     """Decoder threads per job: FFmpeg's choice for one worker, the cores shared out otherwise."""
     if workers <= 1:
@@ -669,8 +684,10 @@ def run_ingest(sources: Sequence[ClipSource], store_path: str | Path, options: I
             record(verdict)
     threads = decoder_threads(workers) if threads is None else threads
     if workers == 1 or len(todo) <= 1:
-        for source in todo:
-            record(ingest_clip(store.path, source, options, threads=threads, overlap=overlap, progress=on_frames))
+        with _opencv_threads(1):
+            for source in todo:
+                record(ingest_clip(store.path, source, options, threads=threads, overlap=overlap,
+                                   progress=on_frames))
     else:
         _run_pool(todo, str(store.path), options, min(workers, len(todo)), threads, overlap, record, on_frames)
     summary.results.sort(key=lambda r: r.clip_id)

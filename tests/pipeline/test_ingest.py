@@ -83,6 +83,26 @@ def test_max_frames_stores_the_first_frames_only(raw, tmp_path):
         assert clip.n_frames == 5 and clip.read("frame_index").tolist() == [0, 1, 2, 3, 4]
 
 
+def test_in_process_ingest_runs_opencv_on_one_thread_and_restores_its_setting(raw, tmp_path, monkeypatch):
+    import cv2
+
+    import prism.pipeline.ingest as ingest_module
+    from prism.datasets.registry import enumerate_dataset
+
+    seen = []
+    real = ingest_module.ingest_clip
+    monkeypatch.setattr(ingest_module, "ingest_clip", lambda *a, **k: (seen.append(cv2.getNumThreads()), real(*a, **k))[1])
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(2)
+    try:
+        sources, _ = enumerate_dataset("hyperkvasir", raw / "hk")
+        summary = ingest_module.run_ingest(sources[:2], tmp_path / "s.zarr", ingest_module.IngestOptions(size=SIZE))
+        assert summary.ok and seen == [1, 1]
+        assert cv2.getNumThreads() == 2
+    finally:
+        cv2.setNumThreads(before)
+
+
 def test_exact_score_filter_keeps_known_scores_and_says_how_many_it_dropped(raw, tmp_path):
     out = tmp_path / "s.zarr"
     result = ingest("hyperkvasir", "--root", raw / "hk", "--out", out, "--size", 32, "--bbps", "2", "--workers", 1)
