@@ -4,8 +4,9 @@ One job per clip (`ingest_clip`), which streams the clip's frames once: read or 
 crop, undistort, resize (`FramePlan`) -> append to the clip's arrays, while accumulating the
 valid-mask statistics and spotting frozen frames. The three stages overlap on threads
 (decode + colour conversion ahead, compression + writing behind; bounded queues) unless
-`overlap=False`, so a job keeps about as many cores busy as its stages can. Memory is a few frames plus the shard buffer,
-whatever the clip's length.
+`overlap=False`, so a job keeps about as many cores busy as its stages can; in one process, a
+clip is finished (valid mask, small arrays, attributes) while the next one decodes. Memory is a
+few frames plus the shard buffer, whatever the clip's length.
 
 Guarantees:
 - atomic: a clip is visible to later stages only when complete (the store writes `status`
@@ -445,11 +446,55 @@ def ingest_clip(store_path: str | Path, source: ClipSource, options: IngestOptio
         ClipResult "ingested" with the frame count, or "failed" with the reason (the clip's
         partial group is removed).
     """
+    return stream_clip(store_path, source, options, threads=threads, overlap=overlap, progress=progress).finish()
+
+
+class _StreamedClip:
+    """A clip whose frames are all stored; `finish()` completes it (mask, static arrays,
+    attributes, status) and returns its result. `finish_in_background()` does that on a thread,
+    so that the next clip's decoding overlaps with it; `finish()` then waits for it."""
+
+    def __init__(self, complete: Callable[[], ClipResult] | None = None, result: ClipResult | None = None):
+        self._complete = complete
+        self._result = result
+        self._thread: _Background | None = None
+
+    def finish_in_background(self) -> "_StreamedClip":
+        if self._result is None and self._thread is None:
+            self._thread = _Background(self._complete)
+        return self
+
+    def finish(self) -> ClipResult:
+        if self._result is None:
+            self._result = self._thread.result() if self._thread is not None else self._complete()
+        return self._result
+
+
+def stream_clip(store_path: str | Path, source: ClipSource, options: IngestOptions, *, threads: int = 0,
+                overlap: bool = True, progress: Callable[[int], None] | None = None) -> _StreamedClip:
+    """Store every frame of one clip (see `ingest_clip`); the clip is complete once the
+    returned object's `finish()` has returned "ingested". Never raises for a problem of this
+    clip's input: a failure is the result of `finish()`."""
     start = time.perf_counter()
     store = Store(store_path, "a")
     began = False
     reported = 0
     clip: _ClipWriter | None = None
+
+    def failed(exc: BaseException) -> ClipResult:
+        """Isolate this clip's failure, whatever it is: remove what it wrote."""
+        message = str(exc) if isinstance(exc, PrismError) else f"{type(exc).__name__}: {exc}"
+        if not isinstance(exc, PrismError):
+            log.debug("clip %s failed", source.clip_id, exc_info=(type(exc), exc, exc.__traceback__))
+        if clip is not None:
+            clip.abort()
+        if began:
+            try:
+                store.delete_clip(source.clip_id)
+            except OSError:
+                log.warning("could not remove the partial clip %s", source.clip_id)
+        return ClipResult(source.clip_id, "failed", 0, message, time.perf_counter() - start)
+
     try:
         source.validate()
         files = source.files()
@@ -483,55 +528,51 @@ def ingest_clip(store_path: str | Path, source: ClipSource, options: IngestOptio
                     reported = stored
         if clip is None:
             raise InputError(source.path, "holds no frame to store")
-        plan = clip.plan
-        source_hash = hashing.result()
-        stored_fps = info.fps
-        if selector.ratio is not None:
-            stored_fps = float(options.target_fps)
-        camera = plan.source_camera
-        K = plan.K if plan.K is not None else _target(options).K
-        attrs = {
-            **dict(source.metadata),
-            "dataset": source.dataset,
-            "source": str(Path(source.path).resolve()),
-            "source_hash": source_hash,
-            "source_stat": signature,
-            "source_files": len(files),
-            "source_info": dict(info.details),
-            "source_fps": info.fps,
-            "source_frames_decoded": decoded,
-            "fps": stored_fps,
-            "K": K,
-            "K_nominal": plan.K is None,
-            "camera": camera.to_dict() if camera is not None else None,
-            "target_camera": plan.target.to_dict() if plan.target is not None else None,
-            "crop": plan.crop.to_list(),
-            "source_size": [int(clip.shape[0]), int(clip.shape[1])],
-            "size": [plan.size, plan.size],
-            "options": options.content(),
-            "version": __version__,
-        }
-        n = clip.finish(attrs)
-        if progress is not None and n > reported:
-            progress(n - reported)
-        return ClipResult(source.clip_id, "ingested", n, "", time.perf_counter() - start)
+        if progress is not None and len(clip.frame_index) > reported:
+            progress(len(clip.frame_index) - reported)
     except BaseException as exc:
         if not isinstance(exc, Exception):  # KeyboardInterrupt, SystemExit: stop, leave the group unfinished
             if clip is not None:
                 clip.abort()
             raise
-        # Isolate this clip's failure, whatever it is.
-        message = str(exc) if isinstance(exc, PrismError) else f"{type(exc).__name__}: {exc}"
-        if not isinstance(exc, PrismError):
-            log.debug("clip %s failed", source.clip_id, exc_info=True)
-        if clip is not None:
-            clip.abort()
-        if began:
-            try:
-                store.delete_clip(source.clip_id)
-            except OSError:
-                log.warning("could not remove the partial clip %s", source.clip_id)
-        return ClipResult(source.clip_id, "failed", 0, message, time.perf_counter() - start)
+        return _StreamedClip(result=failed(exc))
+
+    def complete() -> ClipResult:
+        try:
+            plan = clip.plan
+            source_hash = hashing.result()
+            stored_fps = info.fps
+            if selector.ratio is not None:
+                stored_fps = float(options.target_fps)
+            camera = plan.source_camera
+            K = plan.K if plan.K is not None else _target(options).K
+            attrs = {
+                **dict(source.metadata),
+                "dataset": source.dataset,
+                "source": str(Path(source.path).resolve()),
+                "source_hash": source_hash,
+                "source_stat": signature,
+                "source_files": len(files),
+                "source_info": dict(info.details),
+                "source_fps": info.fps,
+                "source_frames_decoded": decoded,
+                "fps": stored_fps,
+                "K": K,
+                "K_nominal": plan.K is None,
+                "camera": camera.to_dict() if camera is not None else None,
+                "target_camera": plan.target.to_dict() if plan.target is not None else None,
+                "crop": plan.crop.to_list(),
+                "source_size": [int(clip.shape[0]), int(clip.shape[1])],
+                "size": [plan.size, plan.size],
+                "options": options.content(),
+                "version": __version__,
+            }
+            n = clip.finish(attrs)
+            return ClipResult(source.clip_id, "ingested", n, "", time.perf_counter() - start)
+        except Exception as exc:
+            return failed(exc)
+
+    return _StreamedClip(complete)
 
 
 # ------------------------------------------------------------------------------ planning
@@ -685,13 +726,38 @@ def run_ingest(sources: Sequence[ClipSource], store_path: str | Path, options: I
     threads = decoder_threads(workers) if threads is None else threads
     if workers == 1 or len(todo) <= 1:
         with _opencv_threads(1):
-            for source in todo:
-                record(ingest_clip(store.path, source, options, threads=threads, overlap=overlap,
-                                   progress=on_frames))
+            _run_here(todo, store.path, options, threads, overlap, record, on_frames)
     else:
         _run_pool(todo, str(store.path), options, min(workers, len(todo)), threads, overlap, record, on_frames)
     summary.results.sort(key=lambda r: r.clip_id)
     return summary
+
+
+def _run_here(todo, store_path, options, threads, overlap, record, on_frames) -> None:
+    """The clips one after another in this process. Overlapped, a clip is finished (valid mask,
+    small arrays, attributes: tens of ms of mostly one thread) while the next one decodes."""
+    finishing: _StreamedClip | None = None
+    try:
+        for source in todo:
+            streamed = stream_clip(store_path, source, options, threads=threads, overlap=overlap, progress=on_frames)
+            if finishing is not None:
+                record(finishing.finish())
+                finishing = None
+            if overlap:
+                finishing = streamed.finish_in_background()
+            else:
+                record(streamed.finish())
+        if finishing is not None:
+            record(finishing.finish())
+            finishing = None
+    finally:
+        if finishing is not None:
+            # Interrupted (Ctrl-C) while the clip before was being finished: let it complete,
+            # so that what was fully decoded is not lost.
+            try:
+                finishing.finish()
+            except BaseException:  # already stopping; the interruption is what propagates
+                log.debug("finishing a clip while stopping failed", exc_info=True)
 
 
 def _run_pool(todo, store_path, options, workers, threads, overlap, record, on_frames) -> None:

@@ -80,3 +80,64 @@ def test_kill_9_then_rerun_gives_the_store_of_an_uninterrupted_run(raw_and_refer
     assert store_contents(out) == reference
     if workers == 1:
         assert unfinished_seen >= 1  # at least one kill landed in the middle of a clip
+
+
+class _Interrupting:
+    """A clip source whose frames stop with Ctrl-C (KeyboardInterrupt) after `after` frames."""
+
+    def __init__(self, source, after: int):
+        self._source, self._after = source, after
+
+    def __getattr__(self, name):
+        return getattr(self._source, name)
+
+    def frames(self, threads: int = 0):
+        for k, frame in enumerate(self._source.frames(threads=threads)):
+            if k == self._after:
+                raise KeyboardInterrupt
+            yield frame
+
+
+def test_ctrl_c_while_the_next_clip_decodes_still_completes_the_clip_being_finished(raw_and_reference, tmp_path):
+    # In one process, a clip is finished on a thread while the next one decodes; Ctrl-C then must
+    # not lose the clip whose frames are all stored.
+    raw, reference = raw_and_reference
+    sources, _ = enumerate_dataset("hyperkvasir", raw)
+    sources = sorted(sources, key=lambda s: s.clip_id)
+    out = tmp_path / "s.zarr"
+    with pytest.raises(KeyboardInterrupt):
+        run_ingest([sources[0], _Interrupting(sources[1], after=3)], out, IngestOptions(size=SIZE))
+    store = Store(out)
+    assert store.clip_ids() == [sources[0].clip_id]
+    assert store_contents(out)[sources[0].clip_id] == reference[sources[0].clip_id]
+    assert store.status(sources[1].clip_id) != "complete"
+    # The rerun finishes the interrupted clip and leaves the complete one alone.
+    summary = run_ingest(sources[:2], out, IngestOptions(size=SIZE))
+    assert [r.status for r in summary.results] == ["skipped", "ingested"]
+    assert store_contents(out) == {k: reference[k] for k in (sources[0].clip_id, sources[1].clip_id)}
+
+
+def test_a_clip_that_fails_while_being_finished_fails_alone(raw_and_reference, tmp_path, monkeypatch):
+    from prism.pipeline import valid_mask
+
+    raw, reference = raw_and_reference
+    sources, _ = enumerate_dataset("hyperkvasir", raw)
+    sources = sorted(sources, key=lambda s: s.clip_id)[:3]
+    real = valid_mask.ValidMaskAccumulator.finish
+    calls = []
+
+    def finish(self, *args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise OSError("No space left on device")
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(valid_mask.ValidMaskAccumulator, "finish", finish)
+    out = tmp_path / "s.zarr"
+    summary = run_ingest(sources, out, IngestOptions(size=SIZE))
+    assert [r.status for r in summary.results] == ["ingested", "failed", "ingested"]
+    assert "No space left on device" in summary.results[1].message
+    store = Store(out)
+    assert store.clip_ids() == [sources[0].clip_id, sources[2].clip_id]
+    assert sources[1].clip_id not in store.all_clip_ids()  # its partial group is removed
+    assert store_contents(out) == {k: reference[k] for k in store.clip_ids()}
