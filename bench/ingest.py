@@ -229,11 +229,13 @@ def stage_breakdown(video: Path, work: Path) -> dict[str, float]:
     store_path = work / "stages.zarr"
     shutil.rmtree(store_path, ignore_errors=True)
     writer = Store(store_path, "a").begin_clip("x", {})
-    rgb_out = writer.frame_array("rgb", (288, 288, 3), np.uint8)
+    rgb_out = writer.frame_array("rgb", (288, 288, 3), np.uint8, compress=False)  # as ingest stores colour
     plan = plan_frames(*SIZE, center_square_crop(*SIZE), 288, default_camera(*SIZE), paper_target_pinhole(288))
     mask = ValidMaskAccumulator(288, 288)
     cpu = dict.fromkeys(("decode", "to_rgb", "crop_undistort_resize", "frozen_and_mask", "store_write"), 0.0)
     previous, n = None, 0
+    threads_before = cv2.getNumThreads()
+    cv2.setNumThreads(1)  # as ingest runs OpenCV
     with av.open(str(video)) as container:
         stream = container.streams.video[0]
         # One decoder thread: FFmpeg's threads would decode ahead in the background and their
@@ -260,6 +262,7 @@ def stage_breakdown(video: Path, work: Path) -> dict[str, float]:
             for key, dt in zip(cpu, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4)):
                 cpu[key] += dt
             n += 1
+    cv2.setNumThreads(threads_before)
     t = time.process_time()
     writer.finish({})
     cpu["store_write"] += time.process_time() - t

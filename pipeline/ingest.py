@@ -30,7 +30,6 @@ import multiprocessing
 import os
 import queue
 import sys
-import threading
 import time
 from contextlib import closing, contextmanager
 from dataclasses import asdict, dataclass, field
@@ -43,6 +42,7 @@ import numpy as np
 from prism.datasets.source import ClipSource, SourceFrame
 from prism.pipeline.errors import InputError, PrismError
 from prism.pipeline.frames import Crop, FramePlan, center_square_crop, field_crop, plan_frames
+from prism.pipeline.overlap import Background, BackgroundWriter, InlineWriter, Prefetch
 from prism.pipeline.provenance import content_hash, stat_signature
 from prism.pipeline.shards import select_shard
 from prism.pipeline.store import COMPLETE, Store
@@ -65,10 +65,6 @@ PROGRESS_EVERY = 16
 #: valid-mask statistics (they need the clip's range of values, not every frame).
 MASK_EVERY_FRAME = 64
 MASK_STRIDE = 2
-#: Frames waiting for the background writer (bounded: memory stays flat in the clip length).
-WRITE_QUEUE_FRAMES = 64
-#: Source frames decoded ahead of the per-frame work (bounded: a few full-size frames).
-PREFETCH_FRAMES = 4
 
 
 @dataclass(frozen=True)
@@ -184,150 +180,6 @@ def is_repeat(previous: np.ndarray, current: np.ndarray) -> bool:
     return float(np.count_nonzero(diff > FROZEN_PIXEL_LEVELS)) < FROZEN_PIXEL_FRACTION * diff.size
 
 
-class _Background:
-    """Run `fn(*args)` on a daemon thread (an abandoned clip never delays the process's exit);
-    `result()` waits for it and returns its value or raises its exception."""
-
-    def __init__(self, fn, *args):
-        self._value = None
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, args=(fn, args), daemon=True)
-        self._thread.start()
-
-    def _run(self, fn, args) -> None:
-        try:
-            self._value = fn(*args)
-        except BaseException as exc:  # handed to result()
-            self._error = exc
-
-    def result(self):
-        self._thread.join()
-        if self._error is not None:
-            raise self._error
-        return self._value
-
-
-class _BackgroundWriter:
-    """Appends frames to a clip's arrays on one thread, so that compressing and writing a shard
-    overlaps with decoding and processing the next frames (blosc, zarr's I/O, FFmpeg and OpenCV
-    all release the GIL). The queue is bounded, so memory stays flat; the first error of the
-    thread is raised in the caller at its next `put` or at `close`."""
-
-    def __init__(self, maxsize: int = WRITE_QUEUE_FRAMES):
-        self._queue: queue.Queue = queue.Queue(maxsize)
-        self._error: BaseException | None = None
-        self._cancelled = False
-        self._thread = threading.Thread(target=self._run, name="prism-ingest-writer", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while True:
-            item = self._queue.get()
-            if item is None:
-                return
-            if self._error is None and not self._cancelled:
-                writer, frame = item
-                try:
-                    writer.append(frame)
-                except BaseException as exc:  # handed to the caller
-                    self._error = exc
-
-    def put(self, writer, frame: np.ndarray) -> None:
-        if self._error is not None:
-            raise self._error
-        self._queue.put((writer, frame))
-
-    def close(self) -> None:
-        """Wait until every queued frame is written; raise the thread's error if it had one."""
-        if self._thread.is_alive():
-            self._queue.put(None)
-            self._thread.join()
-        if self._error is not None:
-            raise self._error
-
-    def cancel(self) -> None:
-        """Drop what is queued and stop the thread (the clip is being abandoned)."""
-        self._cancelled = True
-        if self._thread.is_alive():
-            self._queue.put(None)
-            self._thread.join()
-
-
-class _InlineWriter:
-    """`_BackgroundWriter`'s interface, appending on the caller's thread (a one-thread job)."""
-
-    def put(self, writer, frame: np.ndarray) -> None:
-        writer.append(frame)
-
-    def close(self) -> None:
-        pass
-
-    def cancel(self) -> None:
-        pass
-
-
-_ITEM, _END, _ERROR = range(3)
-
-
-class _Prefetch:
-    """Runs an iterator on a daemon thread, up to `depth` items ahead of the caller, so that
-    decoding and colour conversion (FFmpeg and PyAV's conversion release the GIL, as does
-    OpenCV's image reading) overlap with the per-frame work on the caller's thread.
-
-    Items, the end and the iterator's exception arrive in order, so the caller sees what it
-    would have seen iterating directly. `close()` stops the thread, which closes the iterator
-    on the thread that runs it (a generator cannot be closed from another thread).
-    """
-
-    def __init__(self, items: Iterator, depth: int = PREFETCH_FRAMES):
-        self._queue: queue.Queue = queue.Queue(depth)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, args=(items,), name="prism-ingest-decode", daemon=True)
-        self._thread.start()
-
-    def _run(self, items: Iterator) -> None:
-        try:
-            for item in items:
-                if not self._put((_ITEM, item)):
-                    return
-            self._put((_END, None))
-        except BaseException as exc:  # handed to the caller, in order
-            self._put((_ERROR, exc))
-        finally:
-            close = getattr(items, "close", None)
-            if close is not None:
-                close()
-
-    def _put(self, message) -> bool:
-        """Queue `message`; False once the caller has stopped (then nothing more is queued)."""
-        while not self._stop.is_set():
-            try:
-                self._queue.put(message, timeout=0.1)
-                return not self._stop.is_set()
-            except queue.Full:
-                continue
-        return False
-
-    def __iter__(self):
-        while True:
-            kind, value = self._queue.get()
-            if kind == _ITEM:
-                yield value
-            elif kind == _END:
-                return
-            else:
-                raise value
-
-    def close(self) -> None:
-        self._stop.set()
-        try:  # free a put that waits on a full queue, so the thread sees the stop at once
-            while True:
-                self._queue.get_nowait()
-        except queue.Empty:
-            pass
-        self._thread.join()
-
-
 # ------------------------------------------------------------------------------ one clip
 def _target(options: IngestOptions):
     from prism.pipeline.cameras import paper_target_pinhole
@@ -386,7 +238,7 @@ class _ClipWriter:
         self._previous: np.ndarray | None = None
         self.shape = first.rgb.shape
         self.source = source
-        self.background = _BackgroundWriter() if overlap else _InlineWriter()
+        self.background = BackgroundWriter() if overlap else InlineWriter()
 
     def add(self, frame: SourceFrame) -> None:
         if frame.rgb.shape != self.shape:
@@ -457,11 +309,11 @@ class _StreamedClip:
     def __init__(self, complete: Callable[[], ClipResult] | None = None, result: ClipResult | None = None):
         self._complete = complete
         self._result = result
-        self._thread: _Background | None = None
+        self._thread: Background | None = None
 
     def finish_in_background(self) -> "_StreamedClip":
         if self._result is None and self._thread is None:
-            self._thread = _Background(self._complete)
+            self._thread = Background(self._complete)
         return self
 
     def finish(self) -> ClipResult:
@@ -501,12 +353,12 @@ def stream_clip(store_path: str | Path, source: ClipSource, options: IngestOptio
         signature = stat_signature(files)
         # Hashing reads every byte of the source: on a thread, it overlaps with decoding
         # (hashlib releases the GIL) instead of adding a whole read before it.
-        hashing = _Background(content_hash, files)
+        hashing = Background(content_hash, files)
         info = source.info()
         selector = FrameSelector(info.fps, options.target_fps, options.max_frames)
         frames = source.frames(threads=threads)
         if overlap:
-            frames = _Prefetch(frames)
+            frames = Prefetch(frames)
         decoded = 0
         with closing(frames):
             for frame in frames:

@@ -10,7 +10,7 @@ import time
 import pytest
 
 from prism.pipeline.errors import InputError
-from prism.pipeline.ingest import _Prefetch
+from prism.pipeline.overlap import Prefetch
 
 
 def test_items_arrive_in_order_and_the_sources_error_after_them():
@@ -20,7 +20,7 @@ def test_items_arrive_in_order_and_the_sources_error_after_them():
 
     seen = []
     with pytest.raises(InputError, match="truncated"):
-        for item in _Prefetch(source(), depth=3):
+        for item in Prefetch(source(), depth=3):
             seen.append(item)
     assert seen == list(range(10))
 
@@ -35,7 +35,7 @@ def test_stopping_early_closes_the_source_on_its_thread():
         finally:
             closed_on.append(threading.current_thread().name)
 
-    prefetch = _Prefetch(source(), depth=2)
+    prefetch = Prefetch(source(), depth=2)
     first = [item for item, _ in zip(prefetch, range(3))]
     time.sleep(0.05)  # the thread is now blocked on the full queue
     start = time.perf_counter()
@@ -46,4 +46,4 @@ def test_stopping_early_closes_the_source_on_its_thread():
 
 
 def test_an_empty_source_ends_at_once():
-    assert list(_Prefetch(iter(()))) == []
+    assert list(Prefetch(iter(()))) == []
