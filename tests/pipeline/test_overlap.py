@@ -1,6 +1,7 @@
-"""The decode-ahead thread of ingest: the caller sees what direct iteration shows (items in
-order, then the source's error at its place), and stopping early closes the source on its own
-thread without waiting on a full queue."""
+"""The stage threads of ingest. Decode-ahead: the caller sees what direct iteration shows (items
+in order, then the source's error at its place), and stopping early closes the source on its
+own thread without waiting on a full queue. The background writer: frames are appended in
+order, its error reaches the caller, and cancelling drops what is queued."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import time
 import pytest
 
 from prism.pipeline.errors import InputError
-from prism.pipeline.overlap import Prefetch
+from prism.pipeline.overlap import Background, BackgroundWriter, Prefetch
 
 
 def test_items_arrive_in_order_and_the_sources_error_after_them():
@@ -47,3 +48,56 @@ def test_stopping_early_closes_the_source_on_its_thread():
 
 def test_an_empty_source_ends_at_once():
     assert list(Prefetch(iter(()))) == []
+
+
+class _SlowList:
+    """A frame array stand-in that records what it was given (the writer's only contract)."""
+
+    def __init__(self, delay: float = 0.0, fail_at: int | None = None):
+        self.frames, self._delay, self._fail_at = [], delay, fail_at
+
+    def append(self, frame) -> None:
+        time.sleep(self._delay)
+        if self._fail_at is not None and len(self.frames) == self._fail_at:
+            raise OSError("No space left on device")
+        self.frames.append(frame)
+
+
+def test_the_background_writer_appends_in_order_and_close_waits_for_all():
+    a, b = _SlowList(0.001), _SlowList()
+    writer = BackgroundWriter(maxsize=4)
+    for i in range(20):
+        writer.put(a, i)
+        writer.put(b, -i)
+    writer.close()
+    assert a.frames == list(range(20)) and b.frames == [-i for i in range(20)]
+
+
+def test_the_background_writers_error_reaches_the_caller_and_nothing_after_it_is_written():
+    target = _SlowList(fail_at=3)
+    writer = BackgroundWriter(maxsize=2)
+    with pytest.raises(OSError, match="No space left"):
+        for i in range(50):
+            writer.put(target, i)
+            time.sleep(0.001)
+        writer.close()
+    assert target.frames == [0, 1, 2]
+
+
+def test_cancelling_the_background_writer_drops_what_is_queued():
+    target = _SlowList(0.02)
+    writer = BackgroundWriter(maxsize=8)
+    for i in range(8):
+        writer.put(target, i)
+    writer.cancel()
+    assert len(target.frames) < 8 and not writer._thread.is_alive()
+
+
+def test_background_returns_the_value_or_raises_the_error():
+    assert Background(lambda x: x * 2, 21).result() == 42
+
+    def broken():
+        raise InputError("clip.avi", "unreadable")
+
+    with pytest.raises(InputError, match="unreadable"):
+        Background(broken).result()
