@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from prism.datasets.source import ClipSource
 from prism.pipeline.errors import InputError
+
+if TYPE_CHECKING:  # the adapters (and PyAV behind them) load only when a dataset is enumerated
+    from prism.datasets.source import ClipSource
 
 #: The names `prism-data ingest` accepts, in the order its help lists them.
 DATASETS = ("hyperkvasir", "c3vd", "segcol", "endomapper", "videos")

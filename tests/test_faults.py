@@ -27,7 +27,8 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-import prism.pipeline.cli.ingest as ingest_cli
+import prism.pipeline.cli.ingest  # noqa: F401  (registers the command)
+from prism.datasets import registry
 from prism.manifests.schema import load_manifest
 from prism.pipeline.cli import app as data_app
 from prism.pipeline.maps.run import MapsRequest, run_maps
@@ -229,7 +230,7 @@ def _umount(folder: Path) -> None:
 def _read_only_after(n_frames: int, store: Path, make_read_only: Callable[[], None], monkeypatch) -> None:
     """Make the ingest CLI's sources call `make_read_only()` after yielding `n_frames` frames,
     once the clip's frames are being written (frames may be decoded ahead of the writer)."""
-    real = ingest_cli.enumerate_dataset
+    real = registry.enumerate_dataset
 
     def enumerate_breaking(*args, **kwargs):
         sources, notes = real(*args, **kwargs)
@@ -249,7 +250,7 @@ def _read_only_after(n_frames: int, store: Path, make_read_only: Callable[[], No
         monkeypatch.setattr(cls, "frames", frames)
         return sources, notes
 
-    monkeypatch.setattr(ingest_cli, "enumerate_dataset", enumerate_breaking)
+    monkeypatch.setattr(registry, "enumerate_dataset", enumerate_breaking)
 
 
 def _permission_bits_bind(tmp: Path) -> bool:

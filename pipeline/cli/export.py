@@ -10,9 +10,7 @@ from tqdm import tqdm
 
 from prism.pipeline.cli.app import app
 from prism.pipeline.errors import InputError
-from prism.pipeline.export import FORMATS, export_hdf5, export_png
 from prism.pipeline.paths import default_store
-from prism.pipeline.store import Store
 
 
 def _check_out(out: Path, fmt: str) -> None:
@@ -35,6 +33,9 @@ def export(
     clip: Optional[List[str]] = typer.Option(None, "--clip", help="Only this clip (repeatable)."),
 ) -> None:
     """Export the complete clips of a store for tools that read HDF5 or image folders."""
+    from prism.pipeline.export import FORMATS, export_hdf5, export_png
+    from prism.pipeline.store import Store
+
     if fmt not in FORMATS:
         raise InputError("--format", f"{fmt!r}; expected one of {', '.join(FORMATS)}")
     _check_out(out, fmt)

@@ -11,10 +11,10 @@ from typing import Optional
 import typer
 from tqdm import tqdm
 
-from prism.datasets.registry import DATASETS, enumerate_dataset
+from prism.datasets import registry
+from prism.datasets.registry import DATASETS
 from prism.pipeline.cli.app import app
 from prism.pipeline.errors import InputError
-from prism.pipeline.ingest import IngestOptions, iter_results_table, run_ingest
 from prism.pipeline.paths import default_raw, default_store
 from prism.pipeline.shards import parse_shard
 
@@ -68,6 +68,8 @@ def ingest(
     Complete clips with an unchanged source and options are skipped; exit code 1 when a clip
     failed or is stale (ingested from another source or with other options).
     """
+    from prism.pipeline.ingest import IngestOptions, iter_results_table, run_ingest
+
     name = dataset.value
     if name == "videos" and camera is None:
         raise InputError("--camera", "`videos` needs the endoscope's calibration: --camera CAMERA.yaml "
@@ -82,7 +84,7 @@ def ingest(
     raw = root if root is not None else default_raw(name)
     store = out if out is not None else default_store()
     _check_store_target(store)
-    sources, notes = enumerate_dataset(name, raw, camera=camera_model, bbps=bbps, videos=videos)
+    sources, notes = registry.enumerate_dataset(name, raw, camera=camera_model, bbps=bbps, videos=videos)
     for line in notes:
         typer.echo(f"note: {line}", err=True)
     if not sources:

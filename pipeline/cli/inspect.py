@@ -10,7 +10,6 @@ import typer
 
 from prism.pipeline.cli.app import app
 from prism.pipeline.errors import InputError
-from prism.pipeline.inspect import describe_store, format_table
 
 
 def _inspect_manifest(path: Path, as_json: bool) -> None:
@@ -38,6 +37,8 @@ def inspect(
         typer.echo(f"wrote {out}: rows rgb, then the clip's maps and depth; {frames} frames of {preview}")
         return
     if target.is_dir() and (target / "zarr.json").is_file():
+        from prism.pipeline.inspect import describe_store, format_table
+
         info = describe_store(target)
         if as_json:
             typer.echo(json.dumps(info, indent=2))

@@ -10,10 +10,8 @@ from tqdm import tqdm
 
 from prism.pipeline.cli.app import app
 from prism.pipeline.errors import InputError
-from prism.pipeline.maps.run import MapsRequest, build_extractors, check_request, run_maps
 from prism.pipeline.paths import default_store
 from prism.pipeline.shards import parse_shard, select_shard
-from prism.pipeline.store import Store
 
 
 @app.command()
@@ -29,6 +27,9 @@ def maps(
     overwrite: bool = typer.Option(False, help="Replace maps made by another extractor."),
 ) -> None:
     """Compute edge and luminance maps for every complete clip; resumable per clip and map."""
+    from prism.pipeline.maps.run import MapsRequest, build_extractors, check_request, run_maps
+    from prism.pipeline.store import Store
+
     store_path = store or default_store()
     if edge_output not in ("mean", "fused"):
         raise InputError("--edge-output", f"{edge_output!r}; expected mean or fused")

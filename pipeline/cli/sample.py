@@ -9,7 +9,6 @@ import typer
 
 from prism.pipeline.cli.app import app, fail
 from prism.pipeline.paths import default_store
-from prism.samplers.build import SampleOptions, build_manifest, default_manifest_path
 
 
 def _names(text: Optional[str]) -> tuple[str, ...]:
@@ -48,6 +47,8 @@ def sample(
     seed: int = typer.Option(0, "--seed", help="Seed of the video scheme's hash."),
 ) -> None:
     """Write a manifest: exactly the triplets (or frames) asked for, with a summary of what was left out."""
+    from prism.samplers.build import SampleOptions, build_manifest, default_manifest_path
+
     options = SampleOptions(
         interval=interval,
         split=split,

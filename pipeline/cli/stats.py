@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import TYPE_CHECKING, Optional, Sequence
 
 import typer
 from tqdm import tqdm
@@ -12,9 +12,9 @@ from tqdm import tqdm
 from prism.pipeline.cli.app import app
 from prism.pipeline.errors import InputError
 from prism.pipeline.paths import default_store
-from prism.pipeline.store import Store
-from prism.samplers.motion import ClipMotion, MotionOptions, dataset_motion, measured_intervals, update_store_motion
-from prism.samplers.motion_plot import plot_motion
+
+if TYPE_CHECKING:  # the samplers and the store (Zarr) load when the command runs, not for --help
+    from prism.samplers.motion import ClipMotion
 
 
 def _cell(stats: dict | None) -> str:
@@ -27,6 +27,8 @@ def _cell(stats: dict | None) -> str:
 
 def format_motion_table(rows: Sequence[ClipMotion], intervals: Sequence[int]) -> str:
     """Clips and per-dataset medians of median motion (px) per interval, as aligned text."""
+    from prism.samplers.motion import dataset_motion, measured_intervals
+
     header = ["clip", "dataset", "frames"] + [f"k={k}" for k in intervals]
     table = [header]
     for row in rows:
@@ -58,6 +60,10 @@ def stats(
 
     Stored in each clip's attrs ("motion"), used by `sample --interval auto` and `--min-motion`.
     """
+    from prism.pipeline.store import Store
+    from prism.samplers.motion import MotionOptions, dataset_motion, update_store_motion
+    from prism.samplers.motion_plot import plot_motion
+
     store_path = store or default_store()
     if plot is not None and plot.suffix.lower() != ".png":
         raise InputError(plot, "the plot is written as PNG; give a .png file name")

@@ -7,17 +7,11 @@ from pathlib import Path
 import typer
 from tqdm import tqdm
 
-from prism.datasets.synthetic.writers import (
-    LAYOUTS,
-    WriteSummary,
-    layout_spec,
-    parse_size,
-    prepare_output,
-    plan_clips,
-    write_dataset,
-)
 from prism.pipeline.cli.app import app
 
+#: `prism.datasets.synthetic.writers.LAYOUTS` (a test keeps them equal), named here so that
+#: `--help` does not load the renderer and the dataset adapters behind it.
+LAYOUTS = ("hyperkvasir", "c3vd", "segcol", "endomapper")
 _LAYOUT_HELP = "Which dataset's layout to write: " + ", ".join(LAYOUTS) + "."
 
 
@@ -43,6 +37,8 @@ def synth(
 
     Ingest then reads OUT as it would read the real release. Nothing else is written into the layout: the ground truth is only what the real release ships (C3VD's depth, occlusion and poses; SegCol's fold labels).
     """
+    from prism.datasets.synthetic.writers import layout_spec, parse_size, plan_clips, prepare_output, write_dataset
+
     spec = layout_spec(layout)
     frame_size = parse_size(size) if size is not None else None
     # Plan first so that every bad option is reported before anything is rendered.
@@ -54,7 +50,7 @@ def synth(
     _print_summary(summary)
 
 
-def _print_summary(summary: WriteSummary) -> None:
+def _print_summary(summary) -> None:
     w, h = summary.size
     typer.echo(f"wrote {len(summary.clips)} {summary.layout} clips, {summary.frames} frames at {w}x{h}, "
                f"{summary.speed_mm_per_frame:g} mm/frame, seed {summary.seed}, to {summary.root}")

@@ -1,5 +1,6 @@
-"""The console scripts' entry points: importing them costs nothing, so a worker process spawned
-by a command (which re-imports the script) does not load the command-line stack."""
+"""Start-up costs: importing the console scripts' entry points costs nothing, so a worker process
+spawned by a command (which re-imports the script) does not load the command-line stack; and the
+command line itself loads only typer until a command runs."""
 
 from __future__ import annotations
 
@@ -67,3 +68,19 @@ def test_a_worker_spawned_by_a_console_script_does_not_import_the_cli(tmp_path):
     done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "[]"
+
+
+def test_the_command_line_loads_without_the_heavy_libraries():
+    # `prism-data --help`, a mistyped option and every command's start pay only for typer: each
+    # command imports what it uses when it runs.
+    heavy = tuple(m for m in HEAVY if m != "typer")
+    done = _run(f"import sys, prism.pipeline.cli; print([m for m in {heavy!r} if m in sys.modules])")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
+
+
+def test_the_synth_commands_layout_list_is_the_writers():
+    from prism.datasets.synthetic.writers import LAYOUTS
+    from prism.pipeline.cli import synth
+
+    assert synth.LAYOUTS == LAYOUTS
