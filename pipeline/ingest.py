@@ -12,7 +12,7 @@ Guarantees:
 - atomic: a clip is visible to later stages only when complete (the store writes `status`
   last); a job that fails removes what it wrote, and one that is killed leaves a group that
   is not complete, which the next run replaces.
-- resumable: `plan_jobs` skips clips that are complete with the same source (hash) and the
+- resumable: `check_up_to_date` skips clips that are complete with the same source (hash) and the
   same content options; a changed source or option is reported as stale and rewritten only
   with `overwrite`.
 - isolated: a corrupt or truncated source fails its own clip with a message; the others go on.
