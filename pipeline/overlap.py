@@ -19,6 +19,8 @@ import numpy as np
 WRITE_QUEUE_FRAMES = 64
 #: Source frames decoded ahead of the per-frame work (bounded: a few full-size frames).
 PREFETCH_FRAMES = 4
+#: How often a waiting stage thread looks at its queue again (a lost wake-up costs this much).
+POLL_SECONDS = 0.1
 
 
 class Background:
@@ -59,7 +61,13 @@ class BackgroundWriter:
 
     def _run(self) -> None:
         while True:
-            item = self._queue.get()
+            try:
+                # Polled, not a blocking get: Ctrl-C in the main thread at the wrong moment (while
+                # it re-takes the queue's lock inside Condition.wait) can lose the wake-up of a
+                # blocked get, and the writer would then never see the end of the frames.
+                item = self._queue.get(timeout=POLL_SECONDS)
+            except queue.Empty:
+                continue
             if item is None:
                 return
             if self._error is None and not self._cancelled:
@@ -139,7 +147,7 @@ class Prefetch:
         """Queue `message`; False once the caller has stopped (then nothing more is queued)."""
         while not self._stop.is_set():
             try:
-                self._queue.put(message, timeout=0.1)
+                self._queue.put(message, timeout=POLL_SECONDS)
                 return not self._stop.is_set()
             except queue.Full:
                 continue

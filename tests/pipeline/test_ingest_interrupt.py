@@ -38,11 +38,14 @@ def _groups(out: Path) -> int:
     return sum(1 for p in folder.iterdir() if (p / "zarr.json").is_file()) if folder.is_dir() else 0
 
 
-def _start(raw: Path, out: Path, workers: int) -> subprocess.Popen:
+def _start(raw: Path, out: Path, workers: int, stderr=subprocess.DEVNULL) -> subprocess.Popen:
     code = "import sys; from prism.pipeline.cli import main; sys.argv[0] = 'prism-data'; main()"
+    # SIGINT as a terminal delivers it, even when the tests run where it is ignored (a
+    # background job inherits SIG_IGN, and Python then never raises KeyboardInterrupt).
     return subprocess.Popen([sys.executable, "-c", code, "ingest", "hyperkvasir", "--root", str(raw), "--out", str(out),
                              "--size", str(SIZE), "--workers", str(workers)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                            stdout=subprocess.DEVNULL, stderr=stderr, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
 def _kill_when(proc: subprocess.Popen, out: Path, groups: int, timeout: float = 90.0) -> None:
@@ -80,6 +83,29 @@ def test_kill_9_then_rerun_gives_the_store_of_an_uninterrupted_run(raw_and_refer
     assert store_contents(out) == reference
     if workers == 1:
         assert unfinished_seen >= 1  # at least one kill landed in the middle of a clip
+
+
+def test_ctrl_c_stops_at_once_keeps_complete_clips_and_a_rerun_finishes(raw_and_reference, tmp_path):
+    # Ctrl-C at several points of a one-process ingest: exit 130 with the one advice line, within
+    # seconds (a lost wake-up in the writer thread once hung here), nothing false complete.
+    raw, reference = raw_and_reference
+    out = tmp_path / "s.zarr"
+    for point in (1, 2, 4):
+        proc = _start(raw, out, 1, stderr=subprocess.PIPE)
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline and proc.poll() is None and _groups(out) < point:
+            time.sleep(0.002)
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+        if proc.returncode != 0:  # it may have finished before the signal
+            assert proc.returncode == 130, err
+            assert "interrupted: complete clips are kept" in err
+        _check_no_false_complete(out)
+    sources, _ = enumerate_dataset("hyperkvasir", raw)
+    summary = run_ingest(sources, out, IngestOptions(size=SIZE))
+    assert summary.ok
+    assert store_contents(out) == reference
 
 
 class _Interrupting:

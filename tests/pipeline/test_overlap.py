@@ -101,3 +101,15 @@ def test_background_returns_the_value_or_raises_the_error():
 
     with pytest.raises(InputError, match="unreadable"):
         Background(broken).result()
+
+
+def test_the_background_writer_ends_even_when_a_wake_up_is_lost():
+    # Ctrl-C in the main thread while it re-takes a queue's lock inside Condition.wait can leave
+    # an item in the queue without waking the thread blocked on it (seen as a hang on Ctrl-C
+    # once in a dozen runs of `prism-data ingest`). The end marker is queued here the same way:
+    # behind the waiting thread's back, with no notify.
+    writer = BackgroundWriter(maxsize=4)
+    time.sleep(0.05)  # the thread now waits on the empty queue
+    writer._queue.queue.append(None)
+    writer._thread.join(timeout=5)
+    assert not writer._thread.is_alive()
