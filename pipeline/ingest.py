@@ -42,6 +42,7 @@ import numpy as np
 from prism.datasets.source import ClipSource, SourceFrame
 from prism.pipeline.errors import InputError, PrismError
 from prism.pipeline.frames import Crop, FramePlan, center_square_crop, field_crop, plan_frames
+from prism.pipeline.interrupt import current as current_interrupt, deferred_interrupt
 from prism.pipeline.overlap import Background, BackgroundWriter, InlineWriter, Prefetch
 from prism.pipeline.provenance import content_hash, stat_signature
 from prism.pipeline.shards import select_shard
@@ -360,8 +361,10 @@ def stream_clip(store_path: str | Path, source: ClipSource, options: IngestOptio
         if overlap:
             frames = Prefetch(frames)
         decoded = 0
+        stop = current_interrupt()
         with closing(frames):
             for frame in frames:
+                stop.check()  # Ctrl-C is acted on here, between frames (see prism.pipeline.interrupt)
                 decoded += 1
                 if not selector.keep(frame.index):
                     if selector.full:
@@ -497,7 +500,8 @@ def _worker_job(store_path: str, source: ClipSource, options: IngestOptions, thr
         if _progress_queue is not None:
             _progress_queue.put(n)
 
-    return ingest_clip(store_path, source, options, threads=threads, overlap=overlap, progress=report)
+    with deferred_interrupt():  # a terminal's Ctrl-C reaches the workers too
+        return ingest_clip(store_path, source, options, threads=threads, overlap=overlap, progress=report)
 
 
 def _context():
@@ -576,21 +580,24 @@ def run_ingest(sources: Sequence[ClipSource], store_path: str | Path, options: I
         else:
             record(verdict)
     threads = decoder_threads(workers) if threads is None else threads
-    if workers == 1 or len(todo) <= 1:
-        with _opencv_threads(1):
-            _run_here(todo, store.path, options, threads, overlap, record, on_frames)
-    else:
-        _run_pool(todo, str(store.path), options, min(workers, len(todo)), threads, overlap, record, on_frames)
+    with deferred_interrupt() as stop:
+        if workers == 1 or len(todo) <= 1:
+            with _opencv_threads(1):
+                _run_here(todo, store.path, options, threads, overlap, record, on_frames, stop)
+        else:
+            _run_pool(todo, str(store.path), options, min(workers, len(todo)), threads, overlap, record, on_frames,
+                      stop)
     summary.results.sort(key=lambda r: r.clip_id)
     return summary
 
 
-def _run_here(todo, store_path, options, threads, overlap, record, on_frames) -> None:
+def _run_here(todo, store_path, options, threads, overlap, record, on_frames, stop) -> None:
     """The clips one after another in this process. Overlapped, a clip is finished (valid mask,
     small arrays, attributes: tens of ms of mostly one thread) while the next one decodes."""
     finishing: _StreamedClip | None = None
     try:
         for source in todo:
+            stop.check()
             streamed = stream_clip(store_path, source, options, threads=threads, overlap=overlap, progress=on_frames)
             if finishing is not None:
                 record(finishing.finish())
@@ -612,7 +619,7 @@ def _run_here(todo, store_path, options, threads, overlap, record, on_frames) ->
                 log.debug("finishing a clip while stopping failed", exc_info=True)
 
 
-def _run_pool(todo, store_path, options, workers, threads, overlap, record, on_frames) -> None:
+def _run_pool(todo, store_path, options, workers, threads, overlap, record, on_frames, stop) -> None:
     ctx = _context()
     progress_queue = ctx.Queue()
     pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
@@ -632,6 +639,7 @@ def _run_pool(todo, store_path, options, workers, threads, overlap, record, on_f
         while pending:
             done, _ = cf.wait(pending, timeout=0.2, return_when=cf.FIRST_COMPLETED)
             drain()
+            stop.check()
             for future in done:
                 source = pending.pop(future)
                 try:

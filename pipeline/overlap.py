@@ -62,9 +62,11 @@ class BackgroundWriter:
     def _run(self) -> None:
         while True:
             try:
-                # Polled, not a blocking get: Ctrl-C in the main thread at the wrong moment (while
-                # it re-takes the queue's lock inside Condition.wait) can lose the wake-up of a
-                # blocked get, and the writer would then never see the end of the frames.
+                # Polled, not a blocking get: a KeyboardInterrupt in the main thread at the wrong
+                # moment (inside Condition.wait) can lose the wake-up of a blocked get, and the
+                # writer would never see the end of the frames. Ingest defers the first Ctrl-C to
+                # safe points (prism.pipeline.interrupt); this covers a second one, or a caller
+                # that does not defer.
                 item = self._queue.get(timeout=POLL_SECONDS)
             except queue.Empty:
                 continue
@@ -84,18 +86,25 @@ class BackgroundWriter:
 
     def close(self) -> None:
         """Wait until every queued frame is written; raise the thread's error if it had one."""
-        if self._thread.is_alive():
-            self._queue.put(None)
-            self._thread.join()
+        self._end()
         if self._error is not None:
             raise self._error
 
     def cancel(self) -> None:
         """Drop what is queued and stop the thread (the clip is being abandoned)."""
         self._cancelled = True
-        if self._thread.is_alive():
-            self._queue.put(None)
-            self._thread.join()
+        self._end()
+
+    def _end(self) -> None:
+        """Queue the end marker and wait for the thread; the put is polled like the thread's
+        get, so that a wake-up lost to an earlier Ctrl-C cannot leave it waiting on a full queue."""
+        while self._thread.is_alive():
+            try:
+                self._queue.put(None, timeout=POLL_SECONDS)
+                break
+            except queue.Full:
+                continue
+        self._thread.join()
 
 
 class InlineWriter:

@@ -113,3 +113,17 @@ def test_the_background_writer_ends_even_when_a_wake_up_is_lost():
     writer._queue.queue.append(None)
     writer._thread.join(timeout=5)
     assert not writer._thread.is_alive()
+
+
+def test_cancelling_a_full_background_writer_ends_even_when_a_wake_up_is_lost():
+    # The same lost wake-up on the other side: the caller waits to queue the end marker on a
+    # full queue that the writer has meanwhile emptied without telling it.
+    target = _SlowList(0.01)
+    writer = BackgroundWriter(maxsize=2)
+    for i in range(3):
+        writer.put(target, i)
+    writer._queue.not_full.notify = lambda n=1: None  # every "there is room" is now lost
+    cancelling = threading.Thread(target=writer.cancel, daemon=True)
+    cancelling.start()
+    cancelling.join(timeout=5)
+    assert not cancelling.is_alive() and not writer._thread.is_alive()

@@ -1,0 +1,67 @@
+"""Ctrl-C taken at a safe point of a long job, not wherever the main thread happens to be.
+
+Python raises KeyboardInterrupt in the main thread between any two bytecodes and inside any
+interruptible lock acquire. Raised inside `threading.Condition.wait` (a `queue.Queue` put or
+get, a `Thread.join`), it can leave the queue's lock held for good or lose a wake-up: a job
+whose stages hand frames to each other through queues then hangs on Ctrl-C (seen with ingest:
+about one run in twenty). `deferred_interrupt()` turns the first Ctrl-C into a request that the
+job acts on where it checks (`check()`: between frames, between clips); a second Ctrl-C
+interrupts at once, as usual.
+"""
+
+from __future__ import annotations
+
+import signal
+import threading
+from contextlib import contextmanager
+from typing import Iterator
+
+
+class DeferredInterrupt:
+    """The state of one `deferred_interrupt()` block."""
+
+    def __init__(self) -> None:
+        self.requested = False
+
+    def check(self) -> None:
+        """Raise KeyboardInterrupt if Ctrl-C was pressed since the block began."""
+        if self.requested:
+            raise KeyboardInterrupt
+
+    def _handle(self, signum, frame) -> None:
+        if self.requested:  # the second Ctrl-C: the user insists
+            raise KeyboardInterrupt
+        self.requested = True
+
+
+#: What `check()` sees outside any block (or where the block could not take SIGINT).
+_NEVER = DeferredInterrupt()
+_current = _NEVER
+
+
+def current() -> DeferredInterrupt:
+    """The innermost active block's state (one that never fires outside a block)."""
+    return _current
+
+
+@contextmanager
+def deferred_interrupt() -> Iterator[DeferredInterrupt]:
+    """Defer Ctrl-C to the job's `check()` calls for the duration of the block.
+
+    Takes over SIGINT only where Python's default handler is installed and this is the main
+    thread (signal handlers can be set only there); elsewhere the block changes nothing and
+    `check()` never fires. The previous handler is restored on leaving.
+    """
+    global _current
+    state = DeferredInterrupt()
+    if threading.current_thread() is not threading.main_thread() \
+            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
+        yield state
+        return
+    previous, outer = signal.signal(signal.SIGINT, state._handle), _current
+    _current = state
+    try:
+        yield state
+    finally:
+        _current = outer
+        signal.signal(signal.SIGINT, previous)
