@@ -580,21 +580,21 @@ def run_ingest(sources: Sequence[ClipSource], store_path: str | Path, options: I
         else:
             record(verdict)
     threads = decoder_threads(workers) if threads is None else threads
-    with deferred_interrupt() as stop:
+    with deferred_interrupt():
         if workers == 1 or len(todo) <= 1:
             with _opencv_threads(1):
-                _run_here(todo, store.path, options, threads, overlap, record, on_frames, stop)
+                _run_here(todo, store.path, options, threads, overlap, record, on_frames)
         else:
-            _run_pool(todo, str(store.path), options, min(workers, len(todo)), threads, overlap, record, on_frames,
-                      stop)
+            _run_pool(todo, str(store.path), options, min(workers, len(todo)), threads, overlap, record, on_frames)
     summary.results.sort(key=lambda r: r.clip_id)
     return summary
 
 
-def _run_here(todo, store_path, options, threads, overlap, record, on_frames, stop) -> None:
+def _run_here(todo, store_path, options, threads, overlap, record, on_frames) -> None:
     """The clips one after another in this process. Overlapped, a clip is finished (valid mask,
     small arrays, attributes: tens of ms of mostly one thread) while the next one decodes."""
     finishing: _StreamedClip | None = None
+    stop = current_interrupt()
     try:
         for source in todo:
             stop.check()
@@ -619,8 +619,9 @@ def _run_here(todo, store_path, options, threads, overlap, record, on_frames, st
                 log.debug("finishing a clip while stopping failed", exc_info=True)
 
 
-def _run_pool(todo, store_path, options, workers, threads, overlap, record, on_frames, stop) -> None:
+def _run_pool(todo, store_path, options, workers, threads, overlap, record, on_frames) -> None:
     ctx = _context()
+    stop = current_interrupt()
     progress_queue = ctx.Queue()
     pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
                                   initargs=(progress_queue,))
