@@ -218,7 +218,8 @@ def plan_frames(width: int, height: int, crop: Crop, size: int, camera: Any = No
     """The per-clip tables, built once for each (frame size, crop, size, cameras) and reused.
 
     Building the remap tables costs ~15 ms, as much as a hundred frames' resampling; the clips
-    of a dataset recorded with one camera share them. A plan's arrays are read-only.
+    of a dataset recorded with one camera share them. A cached plan's arrays are read-only (a
+    plan whose cameras cannot describe themselves is built anew each time, and not cached).
 
     Args:
         width, height: source frame size, pixels.

@@ -4,7 +4,7 @@ Python raises KeyboardInterrupt in the main thread between any two bytecodes and
 interruptible lock acquire. Raised inside `threading.Condition.wait` (a `queue.Queue` put or
 get, a `Thread.join`), it can leave the queue's lock held for good or lose a wake-up: a job
 whose stages hand frames to each other through queues then hangs on Ctrl-C (seen with ingest:
-about one run in twenty). `deferred_interrupt()` turns the first Ctrl-C into a request that the
+2-4 runs in 40). `deferred_interrupt()` turns the first Ctrl-C into a request that the
 job acts on where it checks (`check()`: between frames, between clips); a second Ctrl-C
 interrupts at once, as usual.
 """
