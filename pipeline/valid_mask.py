@@ -69,6 +69,13 @@ class MaskRules:
     text_max_thickness: float = 0.04
 
 
+def _channel_max(image: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 -> (H, W) uint8, the largest of the three channels (NumPy's max over a
+    last axis of 3 is ~1 ms at 288 px; this is a few tens of microseconds)."""
+    a, b, c = cv2.split(image)
+    return cv2.max(cv2.max(a, b), c)
+
+
 class ValidMaskAccumulator:
     """Streams the per-pixel min and max of a clip's stored frames, then builds its valid mask.
 
@@ -106,10 +113,8 @@ class ValidMaskAccumulator:
         if self.frames == 0:
             return np.zeros((h, w), np.uint8), {"frames": 0, "field_fraction": 0.0, "overlay_fraction": 0.0,
                                                 "overlays": "no frames"}
-        hi = self._hi.astype(np.int16)
-        lo = self._lo.astype(np.int16)
-        lit = hi.max(axis=2) > r.field_threshold
-        static = (hi - lo).max(axis=2) <= r.static_range
+        lit = _channel_max(self._hi) > r.field_threshold
+        static = _channel_max(cv2.absdiff(self._hi, self._lo)) <= r.static_range
         field = self._field(lit) & geom
         field_px = max(int(field.sum()), 1)
         static_fraction = float((static & (field != 0)).sum()) / field_px
@@ -119,7 +124,9 @@ class ValidMaskAccumulator:
         elif static_fraction > r.max_static_fraction:
             status = f"skipped: {static_fraction:.0%} of the field never changes (camera not moving)"
         else:
-            overlay = self._overlay(static, (hi + lo) // 2)
+            # floor((hi + lo) / 2) in uint8, without the overflow of hi + lo.
+            middle = (self._hi >> 1) + (self._lo >> 1) + (self._hi & self._lo & 1)
+            overlay = self._overlay(static, middle)
             # An inset straddling the field's edge is lit too: the field is the hull of the
             # scene without it, or the hull would take in the black border beside the inset.
             field = self._field(lit & (overlay == 0)) & geom
@@ -171,10 +178,10 @@ class ValidMaskAccumulator:
 
     def _overlay(self, static: np.ndarray, colour: np.ndarray) -> np.ndarray:
         r = self.rules
-        red, green, blue = colour[..., 0], colour[..., 1], colour[..., 2]
+        red, green, blue = (c.astype(np.int16) for c in cv2.split(colour))
         greenish = (green >= red + r.green_margin) & (green >= blue - 40)
-        value = colour.max(axis=2)
-        saturation = value - colour.min(axis=2)
+        value = np.maximum(np.maximum(red, green), blue)
+        saturation = value - np.minimum(np.minimum(red, green), blue)
         textish = (saturation <= r.text_max_saturation) & (value >= r.text_min_value)
         text = self._thin(static & textish)
         overlay = ((static & greenish) | text).astype(np.uint8)
