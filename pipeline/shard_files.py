@@ -8,7 +8,8 @@ of it lz4). For the one layout the store uses, the shard file is simple: the chu
 bytes one after another (in chunk order, which for a grid of (n, 1, 1, ...) chunks is the
 frame order), then the index (little-endian uint64 (offset, length) per chunk, 2**64 - 1 for
 a missing chunk) and its crc32c. `ShardFiles` writes exactly that, with the array's own
-Blosc codec, atomically (temporary file, then rename) as Zarr's local store does.
+Blosc codec or, for an array stored uncompressed (chunks of plain bytes), the frames' bytes
+themselves, atomically (temporary file, then rename) as Zarr's local store does.
 
 It is used only when the array's metadata is the layout above (`ShardFiles.for_array` returns
 None otherwise, and the caller writes through Zarr); tests compare its files with Zarr's.
@@ -31,9 +32,14 @@ log = logging.getLogger(__name__)
 MISSING = np.uint64(2**64 - 1)
 
 
+#: `_codec_layout`'s answer for chunks of plain bytes (no compressor).
+RAW = "raw"
+
+
 def _codec_layout(array: zarr.Array, for_writing: bool = True):
     """The array's Blosc codec when its chunks are bytes -> blosc inside shards of whole
-    frames with a crc32c'd index at the end (and, to write, every chunk written); None otherwise."""
+    frames with a crc32c'd index at the end (and, to write, every chunk written); `RAW` for
+    the same layout with chunks of plain bytes; None otherwise."""
     from zarr.codecs import BloscCodec, BytesCodec, Crc32cCodec, ShardingCodec
     from zarr.codecs.sharding import ShardingCodecIndexLocation
     from zarr.core.chunk_key_encodings import DefaultChunkKeyEncoding
@@ -54,7 +60,13 @@ def _codec_layout(array: zarr.Array, for_writing: bool = True):
     if sharding.index_location != ShardingCodecIndexLocation.end:
         return None
     inner, index = tuple(sharding.codecs), tuple(sharding.index_codecs)
-    if len(inner) != 2 or not isinstance(inner[0], BytesCodec) or not isinstance(inner[1], BloscCodec):
+    if not inner or not isinstance(inner[0], BytesCodec):
+        return None
+    if len(inner) == 2 and isinstance(inner[1], BloscCodec):
+        compressor = inner[1]
+    elif len(inner) == 1:
+        compressor = RAW
+    else:
         return None
     if len(index) != 2 or not isinstance(index[0], BytesCodec) or not isinstance(index[1], Crc32cCodec):
         return None
@@ -69,7 +81,7 @@ def _codec_layout(array: zarr.Array, for_writing: bool = True):
     config = array._async_array.config
     if config.order != "C" or (for_writing and not config.write_empty_chunks):
         return None
-    return inner[1]
+    return compressor
 
 
 class ShardFiles:
@@ -83,7 +95,8 @@ class ShardFiles:
 
     def __init__(self, array: zarr.Array, blosc) -> None:
         self._array = array
-        self._blosc = blosc._blosc_codec  # the numcodecs object Zarr itself encodes with
+        # The numcodecs object Zarr itself encodes with; None: chunks are the frames' bytes.
+        self._blosc = None if blosc is RAW else blosc._blosc_codec
         self._dtype = np.dtype(array.dtype)
         self._frame_shape = tuple(array.shape[1:])
         self._root = Path(array.store.root) / array.path
@@ -103,10 +116,14 @@ class ShardFiles:
             log.debug("direct shard writes unavailable for %s", array.path, exc_info=True)
             return None
 
-    def encode(self, frame: np.ndarray) -> bytes:
-        """One frame (shape of the array's frames, cast to its dtype) -> its encoded chunk."""
-        data = np.ascontiguousarray(frame, dtype=self._dtype)
-        return self._blosc.encode(data.reshape(-1).view(np.uint8))
+    def encode(self, frame: np.ndarray):
+        """One frame (shape of the array's frames, cast to its dtype) -> its encoded chunk
+        (bytes, or for an uncompressed array a byte view of the frame, which is not copied:
+        the caller must not change the frame until the shard is written)."""
+        data = np.ascontiguousarray(frame, dtype=self._dtype).reshape(-1).view(np.uint8)
+        if self._blosc is None:
+            return data
+        return self._blosc.encode(data)
 
     def write(self, shard: int, chunks: list[bytes]) -> None:
         """Write shard number `shard` holding `chunks` (its first len(chunks) frames)."""
@@ -173,7 +190,8 @@ class ShardFiles:
                     continue
                 if int(offset) + int(size) > body:
                     raise ValueError(f"shard {key}: chunk {frame - first} points outside the file")
-                decoded = self._blosc.decode(data[int(offset) : int(offset) + int(size)])
+                chunk = data[int(offset) : int(offset) + int(size)]
+                decoded = chunk if self._blosc is None else self._blosc.decode(chunk)
                 if len(decoded) != frame_bytes:
                     raise ValueError(f"shard {key}: chunk {frame - first} decodes to {len(decoded)} bytes")
                 out[frame - start] = np.frombuffer(decoded, dtype=self._dtype).reshape(self._frame_shape)

@@ -62,12 +62,6 @@ def _shuffled_compressor() -> BloscCodec:
     return BloscCodec(cname="lz4", clevel=5, shuffle="shuffle")
 
 
-def _stored_raw() -> BloscCodec:
-    # Blosc at level 0 copies the bytes behind a 16-byte header: the shard layout stays the
-    # same as the compressed arrays' (one reader and writer for all), at the cost of a memcpy.
-    return BloscCodec(cname="lz4", clevel=0, shuffle="noshuffle")
-
-
 def _jsonable(value: Any) -> Any:
     """Convert numpy scalars and arrays inside attrs to plain JSON types."""
     if isinstance(value, dict):
@@ -109,7 +103,8 @@ class FrameArrayWriter:
         return self._written + len(self._buffer)
 
     def append(self, frame: np.ndarray) -> None:
-        """Append one frame of shape `frame_shape`."""
+        """Append one frame of shape `frame_shape`. The frame may be kept as it is (not
+        copied) until its shard is written: the caller must not change it afterwards."""
         frame = np.asarray(frame)
         if frame.shape != self.frame_shape:
             raise PrismError(
@@ -211,7 +206,9 @@ def _create_frame_array(
         dtype=dtype,
         chunks=(1, *frame_shape),
         shards=(shard_frames, *frame_shape),
-        compressors=(_stored_raw() if not compress else _compressor() if dtype.itemsize == 1
+        # Uncompressed: chunks of plain bytes, which the shard writer takes from the frames as
+        # they are (Blosc at level 0 cost a copy and ~0.15 ms of Python a frame for nothing).
+        compressors=(None if not compress else _compressor() if dtype.itemsize == 1
                      else _shuffled_compressor()),
         fill_value=0,
         overwrite=True,

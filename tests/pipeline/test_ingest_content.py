@@ -38,10 +38,10 @@ MACHINE_ATTRS = ("source", "source_stat")
 #: `store_digest` of the store of `_ingest_all`, computed with the versions below by the code
 #: before the overlapped stages, the direct shard writer and the one-write attributes (f5c79b2),
 #: and unchanged by them: 6e0ffda64f37ac6432575505d90df3a5250ed4ac2e98c6f0eed961c7095aa2bd.
-#: Colour frames are now stored uncompressed (Blosc level 0), which changes the rgb shards'
-#: bytes and codec metadata only: every array and attribute read back equals the previous
-#: code's, and with the rgb array compressed again the digest is the one above.
-PINNED_DIGEST = "cde2db3d869c65945bd482e877c0ed53fdd2fa6b5500f5fd6f04f32f67897d47"
+#: Colour frames were then stored uncompressed through Blosc at level 0 (cde2db3d869c6594...),
+#: and are now chunks of plain bytes (no compressor): each change altered the rgb shards' bytes
+#: and codec metadata only; every array and attribute read back equals the previous code's.
+PINNED_DIGEST = "6fbda6adc4ebf191c3fb2d24f6a990d89377c4ecec9fa4e91c09ea70cff5cde8"
 PINNED_VERSIONS = {"av": "18.1.1", "cv2": "5.1.0", "numpy": "2.4.6", "zarr": "3.1.6", "numcodecs": "0.16.6"}
 
 

@@ -30,7 +30,8 @@ def _frames(dtype, shape, n: int, seed: int = 0) -> np.ndarray:
 
 @pytest.mark.parametrize("name, shape, dtype, n, compress", [
     ("rgb", (12, 10, 3), np.uint8, 10, True),     # two full shards of 4 and a partial one
-    ("rgb", (12, 10, 3), np.uint8, 10, False),    # stored as they are (Blosc level 0)
+    ("rgb", (12, 10, 3), np.uint8, 10, False),    # stored as they are (chunks of plain bytes)
+    ("depth", (12, 10), np.float32, 6, False),    # plain little-endian float32 bytes
     ("depth", (12, 10), np.float32, 8, True),     # full shards only, shuffled compressor
     ("edge_label", (7, 9), np.uint8, 3, True),    # one partial shard
 ])

@@ -69,7 +69,9 @@ def test_uncompressed_frames_are_stored_as_their_bytes(tmp_path: Path):
     sizes = {name: sum(p.stat().st_size for p in (folder / name / "c").rglob("*") if p.is_file())
              for name in ("raw", "packed")}
     index = 4 * 16 + 4  # (offset, length) uint64 per chunk of the shard, and its crc32c
-    assert sizes["raw"] == flat.nbytes + 16 + index  # the bytes behind Blosc's 16-byte header
+    assert sizes["raw"] == flat.nbytes + index  # the frame's bytes, then the shard's index
+    shard = next(p for p in (folder / "raw" / "c").rglob("*") if p.is_file()).read_bytes()
+    assert shard[:flat.nbytes] == flat.tobytes()
     assert sizes["packed"] < flat.nbytes // 4
     np.testing.assert_array_equal(Store(tmp_path / "s.zarr").clip("a").read("raw"), flat)
 
