@@ -4,9 +4,10 @@ One job per clip (`ingest_clip`), which streams the clip's frames once: read or 
 crop, undistort, resize (`FramePlan`) -> append to the clip's arrays, while accumulating the
 valid-mask statistics and spotting frozen frames. The three stages overlap on threads
 (decode + colour conversion ahead, compression + writing behind; bounded queues) unless
-`overlap=False`, so a job keeps about as many cores busy as its stages can; in one process, a
-clip is finished (valid mask, small arrays, attributes) while the next one decodes. Memory is a
-few frames plus the shard buffer, whatever the clip's length.
+`overlap=False`, so a job keeps about as many cores busy as its stages can; in one process, the
+next clip is opened (source probed, decoder warmed up, group created) while this one streams,
+and a clip is finished (valid mask, small arrays, attributes) while the next one streams.
+Memory is a few frames plus the shard buffer, whatever the clip's length.
 
 Guarantees:
 - atomic: a clip is visible to later stages only when complete (the store writes `status`
@@ -328,76 +329,144 @@ def stream_clip(store_path: str | Path, source: ClipSource, options: IngestOptio
     """Store every frame of one clip (see `ingest_clip`); the clip is complete once the
     returned object's `finish()` has returned "ingested". Never raises for a problem of this
     clip's input: a failure is the result of `finish()`."""
-    start = time.perf_counter()
-    store = Store(store_path, "a")
-    began = False
-    reported = 0
-    clip: _ClipWriter | None = None
+    return _ClipJob(store_path, source, options, threads, overlap).open().stream(progress)
 
-    def failed(exc: BaseException) -> ClipResult:
+
+class _ClipJob:
+    """One clip's ingest in two steps: `open()` (check and open the source, decode up to the
+    first stored frame, plan the frames, create the clip's group and store that frame) and
+    `stream()` (every other frame). `_run_here` opens the next clip on a thread while this one
+    streams, so a clip's start-up (tens of ms: probing, the decoder's warm-up, Zarr creating the
+    group and arrays) does not leave the cores idle between clips.
+
+    Neither step raises for a problem of the clip's input: the first failure is kept, the
+    clip's partial group removed, and `stream()` hands it on as the clip's result.
+    KeyboardInterrupt and SystemExit propagate, leaving the group unfinished."""
+
+    def __init__(self, store_path: str | Path, source: ClipSource, options: IngestOptions, threads: int,
+                 overlap: bool):
+        self.start = time.perf_counter()
+        self.store = Store(store_path, "a")
+        self.source = source
+        self.options = options
+        self.threads = threads
+        self.overlap = overlap
+        self.clip: _ClipWriter | None = None
+        self.began = False
+        self.decoded = 0
+        self.frames = None
+        self._frames_iter: Iterator[SourceFrame] | None = None
+        self._failure: ClipResult | None = None
+
+    def _failed(self, exc: BaseException) -> ClipResult:
         """Isolate this clip's failure, whatever it is: remove what it wrote."""
         message = str(exc) if isinstance(exc, PrismError) else f"{type(exc).__name__}: {exc}"
         if not isinstance(exc, PrismError):
-            log.debug("clip %s failed", source.clip_id, exc_info=(type(exc), exc, exc.__traceback__))
-        if clip is not None:
-            clip.abort()
-        if began:
+            log.debug("clip %s failed", self.source.clip_id, exc_info=(type(exc), exc, exc.__traceback__))
+        self._close_frames()
+        if self.clip is not None:
+            self.clip.abort()
+        if self.began:
             try:
-                store.delete_clip(source.clip_id)
+                self.store.delete_clip(self.source.clip_id)
             except OSError:
-                log.warning("could not remove the partial clip %s", source.clip_id)
-        return ClipResult(source.clip_id, "failed", 0, message, time.perf_counter() - start)
+                log.warning("could not remove the partial clip %s", self.source.clip_id)
+        return ClipResult(self.source.clip_id, "failed", 0, message, time.perf_counter() - self.start)
 
-    try:
-        source.validate()
-        files = source.files()
-        signature = stat_signature(files)
-        # Hashing reads every byte of the source: on a thread, it overlaps with decoding
-        # (hashlib releases the GIL) instead of adding a whole read before it.
-        hashing = Background(content_hash, files)
-        info = source.info()
-        selector = FrameSelector(info.fps, options.target_fps, options.max_frames)
-        frames = source.frames(threads=threads)
-        if overlap:
-            frames = Prefetch(frames)
-        decoded = 0
+    def _close_frames(self) -> None:
+        frames, self.frames = self.frames, None
+        close = getattr(frames, "close", None)
+        if close is not None:
+            close()
+
+    def _stopped(self) -> None:
+        """Stop after KeyboardInterrupt or SystemExit: release the decoder and the writer."""
+        try:
+            self._close_frames()
+        finally:
+            if self.clip is not None:
+                self.clip.abort()
+
+    def _next_kept(self) -> SourceFrame | None:
+        """The next decoded frame to store, or None at the end (or once max_frames are stored)."""
+        for frame in self._frames_iter:
+            self.decoded += 1
+            if self.selector.keep(frame.index):
+                return frame
+            if self.selector.full:
+                return None
+        return None
+
+    def open(self) -> "_ClipJob":
+        source, options = self.source, self.options
+        try:
+            source.validate()
+            self.files = source.files()
+            self.signature = stat_signature(self.files)
+            # Hashing reads every byte of the source: on a thread, it overlaps with decoding
+            # (hashlib releases the GIL) instead of adding a whole read before it.
+            self.hashing = Background(content_hash, self.files)
+            self.info = source.info()
+            self.selector = FrameSelector(self.info.fps, options.target_fps, options.max_frames)
+            frames = source.frames(threads=self.threads)
+            self.frames = Prefetch(frames) if self.overlap else frames
+            self._frames_iter = iter(self.frames)
+            first = self._next_kept()
+            if first is None:
+                raise InputError(source.path, "holds no frame to store")
+            plan = _first_frame_plan(source, first, options, self.threads)
+            self.clip = _ClipWriter(self.store, source, plan, first, {
+                "dataset": source.dataset, "source": str(Path(source.path).resolve()),
+                "options": options.content()}, overlap=self.overlap)
+            self.began = True
+            self.clip.add(first)
+        except Exception as exc:
+            self._failure = self._failed(exc)
+        except BaseException:
+            self._stopped()
+            raise
+        return self
+
+    def abandon(self) -> None:
+        """Drop an opened clip that will not be streamed (the run stops before its turn): its
+        decoder and writer stop and its group, which holds a frame at most, is removed."""
+        if self._failure is None:
+            self._failed(RuntimeError("abandoned"))
+
+    def stream(self, progress: Callable[[int], None] | None = None) -> _StreamedClip:
+        if self._failure is not None:
+            return _StreamedClip(result=self._failure)
+        clip = self.clip
+        reported = 0
         stop = current_interrupt()
-        with closing(frames):
-            for frame in frames:
+        try:
+            while True:
                 stop.check()  # Ctrl-C is acted on here, between frames (see prism.pipeline.interrupt)
-                decoded += 1
-                if not selector.keep(frame.index):
-                    if selector.full:
-                        break
-                    continue
-                if clip is None:
-                    plan = _first_frame_plan(source, frame, options, threads)
-                    clip = _ClipWriter(store, source, plan, frame, {
-                        "dataset": source.dataset, "source": str(Path(source.path).resolve()),
-                        "options": options.content()}, overlap=overlap)
-                    began = True
+                frame = self._next_kept()
+                if frame is None:
+                    break
                 clip.add(frame)
                 stored = len(clip.frame_index)
                 if progress is not None and stored - reported >= PROGRESS_EVERY:
                     progress(stored - reported)
                     reported = stored
-        if clip is None:
-            raise InputError(source.path, "holds no frame to store")
-        if progress is not None and len(clip.frame_index) > reported:
-            progress(len(clip.frame_index) - reported)
-    except BaseException as exc:
-        if not isinstance(exc, Exception):  # KeyboardInterrupt, SystemExit: stop, leave the group unfinished
-            if clip is not None:
-                clip.abort()
+            self._close_frames()
+            if progress is not None and len(clip.frame_index) > reported:
+                progress(len(clip.frame_index) - reported)
+        except Exception as exc:
+            return _StreamedClip(result=self._failed(exc))
+        except BaseException:  # KeyboardInterrupt, SystemExit: stop, leave the group unfinished
+            self._stopped()
             raise
-        return _StreamedClip(result=failed(exc))
+        return _StreamedClip(self._complete)
 
-    def complete() -> ClipResult:
+    def _complete(self) -> ClipResult:
+        source, options, clip = self.source, self.options, self.clip
         try:
             plan = clip.plan
-            source_hash = hashing.result()
-            stored_fps = info.fps
-            if selector.ratio is not None:
+            source_hash = self.hashing.result()
+            stored_fps = self.info.fps
+            if self.selector.ratio is not None:
                 stored_fps = float(options.target_fps)
             camera = plan.source_camera
             K = plan.K if plan.K is not None else _target(options).K
@@ -406,11 +475,11 @@ def stream_clip(store_path: str | Path, source: ClipSource, options: IngestOptio
                 "dataset": source.dataset,
                 "source": str(Path(source.path).resolve()),
                 "source_hash": source_hash,
-                "source_stat": signature,
-                "source_files": len(files),
-                "source_info": dict(info.details),
-                "source_fps": info.fps,
-                "source_frames_decoded": decoded,
+                "source_stat": self.signature,
+                "source_files": len(self.files),
+                "source_info": dict(self.info.details),
+                "source_fps": self.info.fps,
+                "source_frames_decoded": self.decoded,
                 "fps": stored_fps,
                 "K": K,
                 "K_nominal": plan.K is None,
@@ -423,11 +492,9 @@ def stream_clip(store_path: str | Path, source: ClipSource, options: IngestOptio
                 "version": __version__,
             }
             n = clip.finish(attrs)
-            return ClipResult(source.clip_id, "ingested", n, "", time.perf_counter() - start)
+            return ClipResult(source.clip_id, "ingested", n, "", time.perf_counter() - self.start)
         except Exception as exc:
-            return failed(exc)
-
-    return _StreamedClip(complete)
+            return self._failed(exc)
 
 
 # ------------------------------------------------------------------------------ planning
@@ -590,15 +657,28 @@ def run_ingest(sources: Sequence[ClipSource], store_path: str | Path, options: I
     return summary
 
 
+def _open_job(store_path, source: ClipSource, options: IngestOptions, threads: int, overlap: bool) -> _ClipJob:
+    return _ClipJob(store_path, source, options, threads, overlap).open()
+
+
 def _run_here(todo, store_path, options, threads, overlap, record, on_frames) -> None:
-    """The clips one after another in this process. Overlapped, a clip is finished (valid mask,
-    small arrays, attributes: tens of ms of mostly one thread) while the next one decodes."""
+    """The clips one after another in this process. Overlapped, the next clip is opened (its
+    source checked and probed, the decoder warmed up, its group created: tens of ms, most of it
+    waiting) while this one streams, and a clip is finished (valid mask, small arrays,
+    attributes) while the next one streams, so the cores are not left idle between clips."""
     finishing: _StreamedClip | None = None
+    opening: Background | None = None  # the next clip's job, opening on a thread
     stop = current_interrupt()
     try:
-        for source in todo:
+        for k, source in enumerate(todo):
             stop.check()
-            streamed = stream_clip(store_path, source, options, threads=threads, overlap=overlap, progress=on_frames)
+            if opening is not None:
+                job, opening = opening.result(), None
+            else:
+                job = _open_job(store_path, source, options, threads, overlap)
+            if overlap and k + 1 < len(todo):
+                opening = Background(_open_job, store_path, todo[k + 1], options, threads, overlap)
+            streamed = job.stream(on_frames)
             if finishing is not None:
                 record(finishing.finish())
                 finishing = None
@@ -610,6 +690,12 @@ def _run_here(todo, store_path, options, threads, overlap, record, on_frames) ->
             record(finishing.finish())
             finishing = None
     finally:
+        if opening is not None:
+            # Stopping before the next clip's turn: drop what its opening started.
+            try:
+                opening.result().abandon()
+            except BaseException:  # already stopping; the interruption is what propagates
+                log.debug("abandoning the next clip while stopping failed", exc_info=True)
         if finishing is not None:
             # Interrupted (Ctrl-C) while the clip before was being finished: let it complete,
             # so that what was fully decoded is not lost.

@@ -90,8 +90,9 @@ def test_in_process_ingest_runs_opencv_on_one_thread_and_restores_its_setting(ra
     from prism.datasets.registry import enumerate_dataset
 
     seen = []
-    real = ingest_module.stream_clip
-    monkeypatch.setattr(ingest_module, "stream_clip", lambda *a, **k: (seen.append(cv2.getNumThreads()), real(*a, **k))[1])
+    real = ingest_module._ClipJob.stream
+    monkeypatch.setattr(ingest_module._ClipJob, "stream",
+                        lambda *a, **k: (seen.append(cv2.getNumThreads()), real(*a, **k))[1])
     before = cv2.getNumThreads()
     cv2.setNumThreads(2)
     try:

@@ -33,6 +33,11 @@ def raw_and_reference(tmp_path_factory):
     return raw, store_contents(reference)
 
 
+def _sorted_sources(raw: Path) -> list:
+    sources, _ = enumerate_dataset("hyperkvasir", raw)
+    return sorted(sources, key=lambda s: s.clip_id)
+
+
 def _groups(out: Path) -> int:
     folder = out / "clips"
     return sum(1 for p in folder.iterdir() if (p / "zarr.json").is_file()) if folder.is_dir() else 0
@@ -128,8 +133,7 @@ def test_ctrl_c_while_the_next_clip_decodes_still_completes_the_clip_being_finis
     # In one process, a clip is finished on a thread while the next one decodes; Ctrl-C then must
     # not lose the clip whose frames are all stored.
     raw, reference = raw_and_reference
-    sources, _ = enumerate_dataset("hyperkvasir", raw)
-    sources = sorted(sources, key=lambda s: s.clip_id)
+    sources = _sorted_sources(raw)
     out = tmp_path / "s.zarr"
     with pytest.raises(KeyboardInterrupt):
         run_ingest([sources[0], _Interrupting(sources[1], after=3)], out, IngestOptions(size=SIZE))
@@ -147,8 +151,7 @@ def test_a_clip_that_fails_while_being_finished_fails_alone(raw_and_reference, t
     from prism.pipeline import valid_mask
 
     raw, reference = raw_and_reference
-    sources, _ = enumerate_dataset("hyperkvasir", raw)
-    sources = sorted(sources, key=lambda s: s.clip_id)[:3]
+    sources = _sorted_sources(raw)[:3]
     real = valid_mask.ValidMaskAccumulator.finish
     calls = []
 
@@ -167,3 +170,82 @@ def test_a_clip_that_fails_while_being_finished_fails_alone(raw_and_reference, t
     assert store.clip_ids() == [sources[0].clip_id, sources[2].clip_id]
     assert sources[1].clip_id not in store.all_clip_ids()  # its partial group is removed
     assert store_contents(out) == {k: reference[k] for k in store.clip_ids()}
+
+
+def test_the_next_clip_opens_while_this_one_streams(raw_and_reference, tmp_path, monkeypatch):
+    # A clip's start-up (probing, the decoder's warm-up, creating its group) runs on a thread
+    # while the clip before it streams: the first clip's streaming waits here until the second
+    # clip's opening has begun, which happens only if the two overlap.
+    import threading
+
+    import prism.pipeline.ingest as ingest_module
+
+    raw, reference = raw_and_reference
+    sources = _sorted_sources(raw)[:3]
+    opened = {s.clip_id: threading.Event() for s in sources}
+    overlapped = []
+    real_open, real_stream = ingest_module._ClipJob.open, ingest_module._ClipJob.stream
+
+    def open_(self):
+        opened[self.source.clip_id].set()
+        return real_open(self)
+
+    def stream(self, *args, **kwargs):
+        k = [s.clip_id for s in sources].index(self.source.clip_id)
+        if k + 1 < len(sources):
+            overlapped.append(opened[sources[k + 1].clip_id].wait(timeout=10))
+        return real_stream(self, *args, **kwargs)
+
+    monkeypatch.setattr(ingest_module._ClipJob, "open", open_)
+    monkeypatch.setattr(ingest_module._ClipJob, "stream", stream)
+    out = tmp_path / "s.zarr"
+    summary = run_ingest(sources, out, IngestOptions(size=SIZE))
+    assert summary.ok and overlapped == [True, True]
+    assert store_contents(out) == {s.clip_id: reference[s.clip_id] for s in sources}
+
+
+def test_ctrl_c_drops_the_clip_opened_ahead_and_stops_its_threads(raw_and_reference, tmp_path):
+    import threading
+
+    raw, reference = raw_and_reference
+    sources = _sorted_sources(raw)
+    out = tmp_path / "s.zarr"
+    with pytest.raises(KeyboardInterrupt):
+        run_ingest([_Interrupting(sources[0], after=10), sources[1]], out, IngestOptions(size=SIZE))
+    store = Store(out)
+    assert store.status(sources[0].clip_id) != "complete"
+    # The next clip had been opened (its group created, a frame stored): it is removed.
+    assert sources[1].clip_id not in store.all_clip_ids()
+    assert not [t.name for t in threading.enumerate() if t.name.startswith("prism-ingest")]
+    summary = run_ingest(sources[:2], out, IngestOptions(size=SIZE))
+    assert [r.status for r in summary.results] == ["ingested", "ingested"]
+    assert store_contents(out) == {s.clip_id: reference[s.clip_id] for s in sources[:2]}
+
+
+class _Unreadable:
+    """A clip source that fails its check, as a file that vanished or is not a video."""
+
+    def __init__(self, source):
+        self._source = source
+
+    def __getattr__(self, name):
+        return getattr(self._source, name)
+
+    def validate(self):
+        from prism.pipeline.errors import InputError
+
+        raise InputError(self._source.path, "cannot open as a video (test)")
+
+
+def test_a_clip_that_fails_while_opened_ahead_fails_alone_in_its_turn(raw_and_reference, tmp_path):
+    raw, reference = raw_and_reference
+    sources = _sorted_sources(raw)[:3]
+    seen = []
+    out = tmp_path / "s.zarr"
+    summary = run_ingest([sources[0], _Unreadable(sources[1]), sources[2]], out, IngestOptions(size=SIZE),
+                         on_result=lambda r: seen.append((r.clip_id, r.status)))
+    assert seen == [(sources[0].clip_id, "ingested"), (sources[1].clip_id, "failed"),
+                    (sources[2].clip_id, "ingested")]
+    assert "cannot open as a video (test)" in summary.results[1].message
+    assert Store(out).clip_ids() == [sources[0].clip_id, sources[2].clip_id]
+    assert store_contents(out) == {k: reference[k] for k in Store(out).clip_ids()}
