@@ -222,6 +222,7 @@ def stage_breakdown(video: Path, work: Path) -> dict[str, float]:
     """CPU ms per frame of each ingest stage, run one after another on one video (no overlap)."""
     from prism.datasets.hyperkvasir import default_camera
     from prism.pipeline.frames import center_square_crop, plan_frames
+    from prism.pipeline.decode import Yuv420
     from prism.pipeline.ingest import is_repeat
     from prism.pipeline.store import Store
     from prism.pipeline.valid_mask import ValidMaskAccumulator
@@ -232,7 +233,8 @@ def stage_breakdown(video: Path, work: Path) -> dict[str, float]:
     rgb_out = writer.frame_array("rgb", (288, 288, 3), np.uint8, compress=False)  # as ingest stores colour
     plan = plan_frames(*SIZE, center_square_crop(*SIZE), 288, default_camera(*SIZE), paper_target_pinhole(288))
     mask = ValidMaskAccumulator(288, 288)
-    cpu = dict.fromkeys(("decode", "to_rgb", "crop_undistort_resize", "frozen_and_mask", "store_write"), 0.0)
+    # As ingest: a 4:2:0 frame's planes are cropped, undistorted and resized, then converted to RGB.
+    cpu = dict.fromkeys(("decode", "planes", "crop_undistort_resize_to_rgb", "frozen_and_mask", "store_write"), 0.0)
     previous, n = None, 0
     threads_before = cv2.getNumThreads()
     cv2.setNumThreads(1)  # as ingest runs OpenCV
@@ -249,9 +251,9 @@ def stage_breakdown(video: Path, work: Path) -> dict[str, float]:
             if frame is None:
                 break
             t1 = time.process_time()
-            rgb = frame.to_ndarray(format="rgb24", threads=1)
+            yuv = Yuv420.of(frame)
             t2 = time.process_time()
-            out = plan.rgb(rgb)
+            out = plan.rgb_from_yuv(yuv) if yuv is not None else plan.rgb(frame.to_ndarray(format="rgb24", threads=1))
             t3 = time.process_time()
             if previous is None or not is_repeat(previous, out):
                 mask.add(out)

@@ -20,7 +20,7 @@ from typing import Any, Iterator, Mapping
 import cv2
 import numpy as np
 
-from prism.pipeline.decode import decode_frames, probe_video
+from prism.pipeline.decode import Yuv420, decode_frames, probe_video
 from prism.pipeline.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -40,19 +40,35 @@ class SourceFrame:
 
     Attributes:
         index: the frame's index in the source (0-based).
-        rgb: uint8 (H, W, 3) RGB.
+        rgb: uint8 (H, W, 3) RGB; None when the frame comes as `yuv` (use `rgb_image()`).
         depth: float32 (H, W) z-depth in mm, 0 = unknown; None when the dataset has none.
         occlusion: (H, W), nonzero where the ground truth is occluded; or None.
         edge_label: (H, W), nonzero on annotated fold edges; or None.
         pose: float64 (4, 4) camera-to-world, mm; or None.
+        yuv: a video frame's 4:2:0 planes (`prism.pipeline.decode.Yuv420`), which ingest
+            resamples before converting to RGB; or None.
     """
 
     index: int
-    rgb: np.ndarray
+    rgb: np.ndarray | None
     depth: np.ndarray | None = None
     occlusion: np.ndarray | None = None
     edge_label: np.ndarray | None = None
     pose: np.ndarray | None = None
+    yuv: Yuv420 | None = None
+
+    def __post_init__(self):
+        if self.rgb is None and self.yuv is None:
+            raise ValueError("a SourceFrame needs rgb or yuv")
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(H, W, 3): the colour image's shape."""
+        return tuple(self.rgb.shape) if self.rgb is not None else self.yuv.shape
+
+    def rgb_image(self) -> np.ndarray:
+        """uint8 (H, W, 3) RGB of the whole frame (converted from `yuv` when that is what it holds)."""
+        return self.rgb if self.rgb is not None else self.yuv.to_rgb()
 
 
 @dataclass(frozen=True)
@@ -129,7 +145,10 @@ class VideoClipSource(ClipSource):
 
     def frames(self, threads: int = 0) -> Iterator[SourceFrame]:
         for frame in decode_frames(self.path, threads=threads):
-            yield SourceFrame(frame.index, frame.rgb)
+            if frame.yuv is not None:
+                yield SourceFrame(frame.index, None, yuv=frame.yuv)
+            else:
+                yield SourceFrame(frame.index, frame.rgb)
 
 
 def read_rgb(path: Path) -> np.ndarray:

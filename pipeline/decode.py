@@ -8,6 +8,12 @@ Why this shape:
   several worker processes do not oversubscribe the cores.
 - A frame's index in the source is computed from its presentation timestamp (pts), not from
   `frame.index`, which frame threading makes unreliable near the end of a stream.
+- Frames in 4:2:0 YUV with BT.601 colours (what SD endoscopy video is) are handed on as their
+  planes (`Yuv420`, views of the decoder's buffers, no copy): ingest crops and resamples the
+  planes and converts only the stored 288 px image to RGB, instead of converting the whole
+  source frame first (measured: ~0.25 ms of CPU a frame less at 720x576, and less memory
+  traffic). Any other format converts to RGB through PyAV on first use of `rgb`, honouring
+  the frame's own colour space and range.
 - The RGB conversion (`to_ndarray`) runs with `threads=1`: recent PyAV spawns conversion
   threads per call, which costs more than it saves on one frame and multiplies across workers.
 - A container that promises more frames than it yields (a truncated AVI) is an error, so a
@@ -60,17 +66,70 @@ class VideoInfo:
                 "codec": self.codec, "pixel_format": self.pixel_format}
 
 
-@dataclass(frozen=True)
+#: FFmpeg colour spaces whose matrix is BT.601's (unspecified, as swscale assumes; BT.470BG;
+#: SMPTE 170M) and colour ranges that are the limited "MPEG" range (unspecified; MPEG).
+BT601_COLORSPACES = (2, 5, 6)
+LIMITED_RANGES = (0, 1)
+
+
+class Yuv420:
+    """The three planes of a decoded 4:2:0 frame in BT.601 limited-range YUV (views of the
+    decoder's buffers, which this object keeps alive; never written to).
+
+    Attributes:
+        y: uint8 (H, W) luma.
+        u, v: uint8 (H/2, W/2) chroma (Cb, Cr), each sample centred on a 2x2 block of luma.
+    """
+
+    __slots__ = ("y", "u", "v", "_frame")
+
+    def __init__(self, frame) -> None:
+        self._frame = frame
+        self.y, self.u, self.v = (np.frombuffer(p, np.uint8).reshape(p.height, p.line_size)[:, :p.width]
+                                  for p in frame.planes)
+
+    @classmethod
+    def of(cls, frame) -> "Yuv420 | None":
+        """The planes of a PyAV frame, or None when it is not 4:2:0 BT.601 limited range with
+        an even size (then convert it through PyAV instead)."""
+        if frame.format.name != "yuv420p" or frame.width % 2 or frame.height % 2:
+            return None
+        if frame.colorspace not in BT601_COLORSPACES or frame.color_range not in LIMITED_RANGES:
+            return None
+        return cls(frame)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(H, W, 3): the shape of the frame as RGB."""
+        return (*self.y.shape, 3)
+
+    def to_rgb(self) -> np.ndarray:
+        """uint8 (H, W, 3) RGB of the whole frame (PyAV's conversion)."""
+        return self._frame.to_ndarray(format="rgb24", threads=1)
+
+
 class DecodedFrame:
     """One decoded frame.
 
     Attributes:
         index: the frame's index in the source (0-based), from its timestamp.
-        rgb: uint8 (H, W, 3) RGB.
+        yuv: the frame's planes when it is 4:2:0 BT.601 (`Yuv420.of`), else None.
+        rgb: uint8 (H, W, 3) RGB, converted on first use.
     """
 
-    index: int
-    rgb: np.ndarray
+    __slots__ = ("index", "yuv", "_frame", "_rgb")
+
+    def __init__(self, index: int, frame) -> None:
+        self.index = index
+        self._frame = frame
+        self._rgb: np.ndarray | None = None
+        self.yuv = Yuv420.of(frame)
+
+    @property
+    def rgb(self) -> np.ndarray:
+        if self._rgb is None:
+            self._rgb = self._frame.to_ndarray(format="rgb24", threads=1)
+        return self._rgb
 
 
 def _open(path: Path):
@@ -121,14 +180,14 @@ def probe_video(path: str | Path) -> VideoInfo:
 
 
 def decode_frames(path: str | Path, *, threads: int = 0) -> Iterator[DecodedFrame]:
-    """Decode every frame of a video once, in presentation order, as RGB.
+    """Decode every frame of a video once, in presentation order.
 
     Args:
         path: the video file.
         threads: decoder threads (0: FFmpeg chooses, about one per core).
 
     Yields:
-        DecodedFrame(index, rgb), index strictly increasing.
+        DecodedFrame: index strictly increasing; its planes (`yuv`) or RGB.
 
     Raises:
         InputError: the file cannot be opened or decoded, or ends before the frame count its
@@ -162,7 +221,7 @@ def decode_frames(path: str | Path, *, threads: int = 0) -> Iterator[DecodedFram
                         warned = True
                 last_index = index
                 decoded += 1
-                yield DecodedFrame(index, frame.to_ndarray(format="rgb24", threads=1))
+                yield DecodedFrame(index, frame)
         except av.FFmpegError as exc:
             raise InputError(path, f"cannot decode frame {decoded} ({exc.__class__.__name__}: {exc})") from None
         if decoded == 0:

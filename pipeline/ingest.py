@@ -194,7 +194,8 @@ def _auto_crop(source: ClipSource, threads: int) -> Crop:
     brightest = None
     with closing(frames):
         for k, frame in enumerate(frames):
-            brightest = frame.rgb.copy() if brightest is None else np.maximum(brightest, frame.rgb)
+            rgb = frame.rgb_image()
+            brightest = rgb.copy() if brightest is None else np.maximum(brightest, rgb)
             if k + 1 >= AUTO_CROP_FRAMES:
                 break
     if brightest is None:
@@ -203,7 +204,7 @@ def _auto_crop(source: ClipSource, threads: int) -> Crop:
 
 
 def _first_frame_plan(source: ClipSource, frame: SourceFrame, options: IngestOptions, threads: int):
-    height, width = frame.rgb.shape[:2]
+    height, width = frame.shape[:2]
     crop = _auto_crop(source, threads) if options.crop == "auto" else center_square_crop(width, height)
     if options.camera is not None:
         from prism.pipeline.cameras import camera_from_dict
@@ -238,15 +239,15 @@ class _ClipWriter:
         self.frozen: list[int] = []
         self.mask = ValidMaskAccumulator(size, size)
         self._previous: np.ndarray | None = None
-        self.shape = first.rgb.shape
+        self.shape = first.shape
         self.source = source
         self.background = BackgroundWriter() if overlap else InlineWriter()
 
     def add(self, frame: SourceFrame) -> None:
-        if frame.rgb.shape != self.shape:
-            raise InputError(self.source.path, f"frame {frame.index} is {frame.rgb.shape[1]}x{frame.rgb.shape[0]}, "
+        if frame.shape != self.shape:
+            raise InputError(self.source.path, f"frame {frame.index} is {frame.shape[1]}x{frame.shape[0]}, "
                                                f"the first frame was {self.shape[1]}x{self.shape[0]}")
-        rgb = self.plan.rgb(frame.rgb)
+        rgb = self.plan.rgb(frame.rgb) if frame.yuv is None else self.plan.rgb_from_yuv(frame.yuv)
         n = len(self.frame_index)
         if self._previous is not None and is_repeat(self._previous, rgb):
             self.frozen.append(n)

@@ -70,3 +70,57 @@ def test_frame_selector_subsamples_50_to_25_fps_and_stops_at_max_frames():
     assert len(kept) == 24 and kept[:3] == [0, 5, 9]
     keep = FrameSelector(25.0, 30.0, 3)  # a higher target keeps every frame
     assert [i for i in range(10) if keep.keep(i)] == [0, 1, 2] and keep.full
+
+
+def test_bt601_420_frames_come_as_planes_and_rgb_is_pyav_conversion(tmp_path):
+    import av
+
+    frames = _frames(3)
+    path = _video(tmp_path / "a.avi", frames)
+    with av.open(str(path)) as container:
+        expected = [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
+    decoded = list(decode_frames(path))
+    assert all(d.yuv is not None for d in decoded)
+    assert decoded[0].yuv.y.shape == (48, 64) and decoded[0].yuv.u.shape == (24, 32)
+    assert decoded[0].yuv.shape == (48, 64, 3)
+    for d, e in zip(decoded, expected):
+        np.testing.assert_array_equal(d.rgb, e)
+        np.testing.assert_array_equal(d.yuv.to_rgb(), e)
+
+
+def test_other_colour_spaces_ranges_and_formats_are_not_taken_as_bt601_planes():
+    import av
+
+    from prism.pipeline.decode import Yuv420
+
+    def frame(fmt="yuv420p", w=16, h=12, colorspace=None, color_range=None):
+        f = av.VideoFrame(w, h, fmt)
+        if colorspace is not None:
+            f.colorspace = colorspace
+        if color_range is not None:
+            f.color_range = color_range
+        return f
+
+    assert Yuv420.of(frame()) is not None
+    assert Yuv420.of(frame(colorspace=5, color_range=1)) is not None  # BT.470BG, MPEG range
+    assert Yuv420.of(frame(colorspace=1)) is None      # BT.709: PyAV converts with its matrix
+    assert Yuv420.of(frame(color_range=2)) is None     # full ("JPEG") range
+    assert Yuv420.of(frame("yuvj420p")) is None
+    assert Yuv420.of(frame("yuv422p")) is None
+    assert Yuv420.of(frame("rgb24")) is None
+    assert Yuv420.of(frame(w=18, h=11)) is None         # odd height: chroma does not tile it
+
+
+def test_a_source_frame_holds_rgb_or_planes():
+    import av
+
+    from prism.datasets.source import SourceFrame
+    from prism.pipeline.decode import Yuv420
+
+    rgb = np.zeros((4, 6, 3), np.uint8)
+    assert SourceFrame(0, rgb).shape == (4, 6, 3)
+    yuv = Yuv420.of(av.VideoFrame(6, 4, "yuv420p"))
+    frame = SourceFrame(1, None, yuv=yuv)
+    assert frame.shape == (4, 6, 3) and frame.rgb_image().shape == (4, 6, 3)
+    with pytest.raises(ValueError, match="rgb or yuv"):
+        SourceFrame(2, None)

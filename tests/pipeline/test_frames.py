@@ -138,3 +138,106 @@ def test_plans_are_reused_for_the_same_camera_and_rebuilt_for_another():
         plan_frames(640, 480, crop, 96, PinholeRadTan(640, 480, 300.0 + k, 300.0, 320.0, 240.0),
                     paper_target_pinhole(96))
     assert len(frames._plans) == frames.PLAN_CACHE_SIZE
+
+
+# ------------------------------------------------------------------ colour from 4:2:0 planes
+#: ITU-R BT.601, limited range, written out independently of the code under test.
+_KR, _KB = 0.299, 0.114
+
+
+def _scene(width: int, height: int, seed: int = 0) -> np.ndarray:
+    """Float RGB (H, W, 3): a smooth colourful background with sharp edges (a disc, a bar)."""
+    rng = np.random.default_rng(seed)
+    rgb = cv2.GaussianBlur(rng.uniform(30, 220, (height, width, 3)).astype(np.float32), (0, 0), 6)
+    cv2.circle(rgb, (width // 2, height // 2), height // 5, (220.0, 40.0, 60.0), -1)
+    rgb[:, width // 3:width // 3 + 7] = (30.0, 200.0, 90.0)
+    return rgb
+
+
+def _yuv_frame(scene: np.ndarray):
+    """The scene as a PyAV yuv420p frame, as an encoder makes it: BT.601 limited range, chroma
+    averaged over 2x2 blocks."""
+    import av
+
+    height, width = scene.shape[:2]
+    r, g, b = scene[..., 0], scene[..., 1], scene[..., 2]
+    luma = _KR * r + (1 - _KR - _KB) * g + _KB * b
+    y = 16 + 219 / 255 * luma
+    cb = 128 + 224 / 255 * (b - luma) / (2 * (1 - _KB))
+    cr = 128 + 224 / 255 * (r - luma) / (2 * (1 - _KR))
+    half = lambda c: cv2.resize(c, (width // 2, height // 2), interpolation=cv2.INTER_AREA)
+    planes = [np.clip(np.rint(p), 0, 255).astype(np.uint8) for p in (y, half(cb), half(cr))]
+    return av.VideoFrame.from_ndarray(np.concatenate([p.reshape(-1) for p in planes]).reshape(-1, width),
+                                      format="yuv420p")
+
+
+def _scene_stored(scene: np.ndarray, plan) -> np.ndarray:
+    """The scene itself through the plan's geometry, in float: what the stored image shows."""
+    c = plan.crop
+    crop = scene[c.y0:c.y0 + c.h, c.x0:c.x0 + c.w]
+    if not plan.undistorts:
+        return cv2.resize(crop, (plan.size, plan.size), interpolation=cv2.INTER_AREA)
+    if plan.pre_side != c.w:
+        crop = cv2.resize(crop, (plan.pre_side, plan.pre_side), interpolation=cv2.INTER_AREA)
+    return cv2.remap(crop, *plan._label_maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+
+
+def _psnr_inside(out: np.ndarray, truth: np.ndarray, plan) -> float:
+    inside = cv2.erode(plan.geometric_valid, np.ones((3, 3), np.uint8)).astype(bool)
+    error = (out.astype(np.float64) - truth)[inside]
+    return 10 * np.log10(255.0 ** 2 / np.mean(error ** 2))
+
+
+@pytest.mark.parametrize("width, height, size, camera", [
+    (720, 576, 288, "hyperkvasir"),   # undistorted from the 576 px crop (no pre-downscale)
+    (1440, 1080, 288, "pinhole"),     # pre-downscaled 1080 -> 576, then undistorted
+    (720, 576, 96, None),             # no camera: an area resize of the crop
+])
+def test_colour_from_planes_is_closer_to_the_scene_than_converting_first(width, height, size, camera):
+    from prism.datasets.hyperkvasir import default_camera
+    from prism.pipeline.decode import Yuv420
+
+    scene = _scene(width, height)
+    frame = _yuv_frame(scene)
+    cam = None
+    if camera == "hyperkvasir":
+        cam = default_camera(width, height)
+    elif camera == "pinhole":  # a distorted pinhole over the whole frame
+        t = _pinhole_like_target(height, size)
+        cam = PinholeRadTan(width, height, t.fx, t.fy, width / 2 - 0.5, height / 2 - 0.5, k1=-0.2, k2=0.05)
+    crop = center_square_crop(width, height)
+    plan = plan_frames(width, height, crop, size, cam, paper_target_pinhole(size) if cam is not None else None)
+    assert plan.resamples_planes and (plan.pre_side != crop.w) == (camera == "pinhole")
+    out = plan.rgb_from_yuv(Yuv420.of(frame))
+    assert out.shape == (size, size, 3) and out.dtype == np.uint8
+    truth = _scene_stored(scene, plan)
+    planes = _psnr_inside(out, truth, plan)
+    # Converting the whole frame with PyAV (swscale) first, then resampling RGB (the old path).
+    converted_first = _psnr_inside(plan.rgb(frame.to_ndarray(format="rgb24")), truth, plan)
+    assert planes >= 40.0 and planes > converted_first, (planes, converted_first)
+    # Outside the source the stored image is black, as the RGB path makes it.
+    outside = cv2.erode((plan.geometric_valid == 0).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    assert not outside.any() or out[outside].max() == 0
+
+
+def test_colour_from_planes_with_an_odd_crop_converts_the_frame_first():
+    from prism.datasets.hyperkvasir import default_camera
+    from prism.pipeline.decode import Yuv420
+
+    frame = _yuv_frame(_scene(720, 576, seed=3))
+    plan = plan_frames(720, 576, Crop(71, 0, 576, 576), 288, default_camera(720, 576), paper_target_pinhole(288))
+    assert not plan.resamples_planes
+    np.testing.assert_array_equal(plan.rgb_from_yuv(Yuv420.of(frame)), plan.rgb(frame.to_ndarray(format="rgb24")))
+
+
+def test_colour_from_planes_is_black_outside_the_source_as_the_rgb_path():
+    from prism.pipeline.decode import Yuv420
+
+    t = _pinhole_like_target(576, 288)
+    narrow = PinholeRadTan(720, 576, 1.3 * t.fx, 1.3 * t.fy, 359.5, 287.5)  # sees less than the target
+    plan = plan_frames(720, 576, center_square_crop(720, 576), 288, narrow, paper_target_pinhole(288))
+    outside = plan.geometric_valid == 0
+    assert 0.1 < outside.mean() < 0.9
+    out = plan.rgb_from_yuv(Yuv420.of(_yuv_frame(_scene(720, 576, seed=4))))
+    far = cv2.erode(outside.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+    assert far.any() and out[far].max() == 0

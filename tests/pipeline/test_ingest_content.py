@@ -39,9 +39,12 @@ MACHINE_ATTRS = ("source", "source_stat")
 #: before the overlapped stages, the direct shard writer and the one-write attributes (f5c79b2),
 #: and unchanged by them: 6e0ffda64f37ac6432575505d90df3a5250ed4ac2e98c6f0eed961c7095aa2bd.
 #: Colour frames were then stored uncompressed through Blosc at level 0 (cde2db3d869c6594...),
-#: and are now chunks of plain bytes (no compressor): each change altered the rgb shards' bytes
-#: and codec metadata only; every array and attribute read back equals the previous code's.
-PINNED_DIGEST = "6fbda6adc4ebf191c3fb2d24f6a990d89377c4ecec9fa4e91c09ea70cff5cde8"
+#: then as chunks of plain bytes (6fbda6adc4ebf191...): each of those changed the rgb shards'
+#: bytes and codec metadata only; every array and attribute read back was the previous code's.
+#: Video frames are now resampled as YUV planes and converted after (`FramePlan.rgb_from_yuv`),
+#: which changes the videos' rgb values (mean 1.6 grey levels at this tiny size, closer to an
+#: exact conversion: tests/pipeline/test_frames.py) and so their valid masks' statistics.
+PINNED_DIGEST = "72eac942c9bead8808abc50b9889022e3c6f999cc1352bf8679abce8ccb0cc80"
 PINNED_VERSIONS = {"av": "18.1.1", "cv2": "5.1.0", "numpy": "2.4.6", "zarr": "3.1.6", "numcodecs": "0.16.6"}
 
 
@@ -108,7 +111,8 @@ def test_stored_frames_equal_the_sequential_decode_and_plan(raw, store):
         frames = list(decode_frames(video))
         h, w = frames[0].rgb.shape[:2]
         plan = plan_frames(w, h, center_square_crop(w, h), 40, default_camera(w, h), paper_target_pinhole(40))
-        expected = np.stack([plan.rgb(f.rgb) for f in frames])
+        assert all(f.yuv is not None for f in frames)  # stored from the planes, not from RGB
+        expected = np.stack([plan.rgb_from_yuv(f.yuv) for f in frames])
         assert clip.n_frames == len(frames) == 45
         np.testing.assert_array_equal(clip.read("rgb"), expected)
         np.testing.assert_array_equal(clip.read("frame_index"), [f.index for f in frames])
