@@ -220,10 +220,17 @@ def _create_frame_array(
 
 
 def _write_static(group: zarr.Group, name: str, data: np.ndarray) -> None:
+    """A whole small array in one chunk: written directly (`small_arrays`), or through Zarr
+    where that cannot (the same files either way)."""
+    from prism.pipeline.small_arrays import write_whole_array
+
+    if write_whole_array(group, name, data, _shuffled_compressor()):
+        return
     array = group.create_array(
         name,
         shape=data.shape,
         dtype=data.dtype,
+        chunks=data.shape if data.size else "auto",
         compressors=_shuffled_compressor(),
         fill_value=0,
         overwrite=True,

@@ -1,0 +1,96 @@
+"""Write a whole small array (one chunk) directly, byte for byte as Zarr writes it.
+
+Why: a clip's small arrays (the valid mask, frame_index, poses) are written once each when
+the clip is finished. Through Zarr, each is two trips through its event loop and thread pool
+(creating the array, then writing it): ~6 ms of CPU for a few kilobytes, three times a clip,
+which for SegCol's 40-frame clips is a tenth of their ingest. The files are simple: the
+array's `zarr.json`, and one chunk holding the array's little-endian bytes through its Blosc
+codec (none when every value is the fill value, as Zarr skips empty chunks).
+
+The metadata comes from Zarr itself: one array made in memory per (rank, dtype, codec) gives
+the template, whose shape is then set; `write_whole_array` writes directly only for the layout
+it knows and returns False otherwise, and the caller writes through Zarr. Tests compare the
+files with Zarr's.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import os
+import uuid
+from pathlib import Path
+
+import numpy as np
+import zarr
+
+log = logging.getLogger(__name__)
+
+_templates: dict[str, object] = {}
+
+
+def _template(ndim: int, dtype: np.dtype, compressor):
+    """Zarr's metadata of a one-chunk array of this rank, dtype and codec (cached)."""
+    key = json.dumps([ndim, dtype.str, compressor.to_dict()], sort_keys=True, default=str)
+    if key not in _templates:
+        from zarr.storage import MemoryStore
+
+        shape = (1,) * ndim
+        array = zarr.create_array(store=MemoryStore(), shape=shape, chunks=shape, dtype=dtype,
+                                  compressors=compressor, fill_value=0)
+        _templates[key] = array.metadata
+    return _templates[key]
+
+
+def _write_atomic(path: Path, data: bytes) -> None:
+    tmp = path.with_name(f"{path.name}.{uuid.uuid4().hex}.partial")
+    try:
+        with open(tmp, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_whole_array(group: zarr.Group, name: str, data: np.ndarray, compressor) -> bool:
+    """Write `data` as a new array `name` of `group`, one chunk the size of the array, encoded
+    with `compressor` (a zarr BloscCodec) and fill value 0: the files Zarr's
+    `create_array(name, shape=data.shape, chunks=data.shape, ...)` then `array[...] = data`
+    write. Returns False, writing nothing, where Zarr must do it: an empty array, an array of
+    that name already there, a store that is not a local folder, or a layout other than bytes
+    -> Blosc."""
+    from zarr.codecs import BloscCodec, BytesCodec
+    from zarr.core.buffer import default_buffer_prototype
+    from zarr.core.chunk_grids import RegularChunkGrid
+    from zarr.storage import LocalStore
+
+    data = np.asarray(data)
+    if data.size == 0 or data.ndim == 0 or data.dtype.hasobject or not isinstance(group.store, LocalStore):
+        return False
+    folder = Path(group.store.root) / group.path / name
+    if folder.exists():
+        return False
+    try:
+        template = _template(data.ndim, data.dtype, compressor)
+        codecs = tuple(template.codecs)
+        if len(codecs) != 2 or not isinstance(codecs[0], BytesCodec) or not isinstance(codecs[1], BloscCodec):
+            return False
+        meta = dataclasses.replace(template, shape=tuple(data.shape),
+                                   chunk_grid=RegularChunkGrid(chunk_shape=tuple(data.shape)))
+        document = meta.to_buffer_dict(default_buffer_prototype())["zarr.json"].to_bytes()
+        chunk_key = meta.encode_chunk_key((0,) * data.ndim)
+        blosc = codecs[1]._blosc_codec
+    except (AttributeError, ImportError, TypeError, ValueError, KeyError):
+        # A Zarr whose internals moved: write through Zarr rather than guess.
+        log.debug("direct small-array writes unavailable for %s", name, exc_info=True)
+        return False
+    folder.mkdir(parents=True)
+    _write_atomic(folder / "zarr.json", document)
+    if np.any(data != 0):  # Zarr writes no chunk that is all fill value
+        raw = np.ascontiguousarray(data, dtype=data.dtype.newbyteorder("<")).reshape(-1).view(np.uint8)
+        chunk = folder / chunk_key
+        chunk.parent.mkdir(parents=True, exist_ok=True)
+        _write_atomic(chunk, blosc.encode(raw))
+    return True
