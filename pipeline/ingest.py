@@ -344,10 +344,10 @@ class _ClipJob:
     clip's partial group removed, and `stream()` hands it on as the clip's result.
     KeyboardInterrupt and SystemExit propagate, leaving the group unfinished."""
 
-    def __init__(self, store_path: str | Path, source: ClipSource, options: IngestOptions, threads: int,
+    def __init__(self, store: Store | str | Path, source: ClipSource, options: IngestOptions, threads: int,
                  overlap: bool):
         self.start = time.perf_counter()
-        self.store = Store(store_path, "a")
+        self.store = store if isinstance(store, Store) else Store(store, "a")
         self.source = source
         self.options = options
         self.threads = threads
@@ -658,8 +658,8 @@ def run_ingest(sources: Sequence[ClipSource], store_path: str | Path, options: I
     return summary
 
 
-def _open_job(store_path, source: ClipSource, options: IngestOptions, threads: int, overlap: bool) -> _ClipJob:
-    return _ClipJob(store_path, source, options, threads, overlap).open()
+def _open_job(store: Store, source: ClipSource, options: IngestOptions, threads: int, overlap: bool) -> _ClipJob:
+    return _ClipJob(store, source, options, threads, overlap).open()
 
 
 def _run_here(todo, store_path, options, threads, overlap, record, on_frames) -> None:
@@ -670,15 +670,16 @@ def _run_here(todo, store_path, options, threads, overlap, record, on_frames) ->
     finishing: _StreamedClip | None = None
     opening: Background | None = None  # the next clip's job, opening on a thread
     stop = current_interrupt()
+    store = Store(store_path, "a")  # one for every clip: opening a store reads its metadata
     try:
         for k, source in enumerate(todo):
             stop.check()
             if opening is not None:
                 job, opening = opening.result(), None
             else:
-                job = _open_job(store_path, source, options, threads, overlap)
+                job = _open_job(store, source, options, threads, overlap)
             if overlap and k + 1 < len(todo):
-                opening = Background(_open_job, store_path, todo[k + 1], options, threads, overlap)
+                opening = Background(_open_job, store, todo[k + 1], options, threads, overlap)
             streamed = job.stream(on_frames)
             if finishing is not None:
                 record(finishing.finish())

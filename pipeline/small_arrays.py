@@ -18,12 +18,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import os
-import uuid
 from pathlib import Path
 
 import numpy as np
 import zarr
+
+from prism.pipeline.zarr_metadata import document, write_atomic
 
 log = logging.getLogger(__name__)
 
@@ -43,17 +43,6 @@ def _template(ndim: int, dtype: np.dtype, compressor):
     return _templates[key]
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f"{path.name}.{uuid.uuid4().hex}.partial")
-    try:
-        with open(tmp, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-
-
 def write_whole_array(group: zarr.Group, name: str, data: np.ndarray, compressor) -> bool:
     """Write `data` as a new array `name` of `group`, one chunk the size of the array, encoded
     with `compressor` (a zarr BloscCodec) and fill value 0: the files Zarr's
@@ -62,7 +51,6 @@ def write_whole_array(group: zarr.Group, name: str, data: np.ndarray, compressor
     that name already there, a store that is not a local folder, or a layout other than bytes
     -> Blosc."""
     from zarr.codecs import BloscCodec, BytesCodec
-    from zarr.core.buffer import default_buffer_prototype
     from zarr.core.chunk_grids import RegularChunkGrid
     from zarr.storage import LocalStore
 
@@ -79,7 +67,7 @@ def write_whole_array(group: zarr.Group, name: str, data: np.ndarray, compressor
             return False
         meta = dataclasses.replace(template, shape=tuple(data.shape),
                                    chunk_grid=RegularChunkGrid(chunk_shape=tuple(data.shape)))
-        document = meta.to_buffer_dict(default_buffer_prototype())["zarr.json"].to_bytes()
+        meta_bytes = document(meta)
         chunk_key = meta.encode_chunk_key((0,) * data.ndim)
         blosc = codecs[1]._blosc_codec
     except (AttributeError, ImportError, TypeError, ValueError, KeyError):
@@ -87,10 +75,10 @@ def write_whole_array(group: zarr.Group, name: str, data: np.ndarray, compressor
         log.debug("direct small-array writes unavailable for %s", name, exc_info=True)
         return False
     folder.mkdir(parents=True)
-    _write_atomic(folder / "zarr.json", document)
+    write_atomic(folder / "zarr.json", meta_bytes)
     if np.any(data != 0):  # Zarr writes no chunk that is all fill value
         raw = np.ascontiguousarray(data, dtype=data.dtype.newbyteorder("<")).reshape(-1).view(np.uint8)
         chunk = folder / chunk_key
         chunk.parent.mkdir(parents=True, exist_ok=True)
-        _write_atomic(chunk, blosc.encode(raw))
+        write_atomic(chunk, blosc.encode(raw))
     return True

@@ -37,6 +37,7 @@ from zarr.codecs import BloscCodec
 from prism.pipeline.errors import InputError, PrismError
 from prism.pipeline.shard_files import ShardFiles
 from prism.pipeline.version import __version__
+from prism.pipeline.zarr_metadata import grow_array, set_group_attributes
 
 log = logging.getLogger(__name__)
 
@@ -138,7 +139,9 @@ class FrameArrayWriter:
         """Flush the last partial shard and trim the array to its length; returns the length."""
         self._flush()
         if self._array.shape[0] != self._written:
-            self._array.resize((self._written, *self.frame_shape))
+            # Written directly where the shards were (a resize through Zarr costs ~2 ms).
+            if self._files is None or not grow_array(self._array, self._written):
+                self._array.resize((self._written, *self.frame_shape))
         return self._written
 
 
@@ -185,10 +188,13 @@ class ClipWriter:
             **self.group.attrs.get("arrays", {}),
             **{name: {"status": COMPLETE} for name in self._frame_arrays},
         }
-        # One write of the group's metadata (`attrs.update` rewrites it once per key).
-        self.group.update_attributes(_jsonable(final))
-        # Written last, on its own: a clip is complete only once everything above is on disk.
-        self.group.attrs["status"] = COMPLETE
+        # The status comes last, once every array above is on disk: with the other attributes in
+        # one atomic write of the group's zarr.json where it can be, else in a write of its own.
+        merged = {**self.group.attrs.asdict(), **_jsonable(final)}
+        merged["status"] = COMPLETE
+        if not set_group_attributes(self.group, merged):
+            self.group.update_attributes(_jsonable(final))
+            self.group.attrs["status"] = COMPLETE
         return n_frames
 
 
@@ -474,11 +480,12 @@ class Store:
         if status == COMPLETE and not overwrite:
             raise StoreError(f"{self.path}: clip {clip_id!r} is complete; pass overwrite to rewrite it")
         self.delete_clip(clip_id)
-        group = self.root["clips"].create_group(clip_id)
         initial = dict(attrs)
         initial["status"] = WRITING
         initial["written_by"] = f"prism-endo {__version__}"
-        group.update_attributes(_jsonable(initial))
+        # Created with its attributes in one write, at the group's own path (as `clip` opens
+        # it): a third of the time of opening "clips", creating the group, then setting them.
+        group = zarr.create_group(str(self._clips_dir() / clip_id), attributes=_jsonable(initial))
         return ClipWriter(self, clip_id, group)
 
     def delete_clip(self, clip_id: str) -> None:

@@ -37,11 +37,16 @@ def test_frames_round_trip_across_partial_shards(tmp_path: Path):
 
 
 def test_a_streamed_array_records_its_length_once_when_closed(tmp_path: Path, monkeypatch):
-    # Each shape change is a metadata rewrite through Zarr (milliseconds); a long video has
-    # hundreds of shards, so the length is written once, at the end.
+    # Each shape change is a metadata rewrite (milliseconds through Zarr); a long video has
+    # hundreds of shards, so the length is written once, at the end, directly.
+    import prism.pipeline.store as store_module
+
     resizes = []
     original = zarr.Array.resize
     monkeypatch.setattr(zarr.Array, "resize", lambda self, shape: (resizes.append(shape), original(self, shape))[1])
+    real_grow = store_module.grow_array
+    monkeypatch.setattr(store_module, "grow_array", lambda array, n: (resizes.append((n, *array.shape[1:])),
+                                                                      real_grow(array, n))[1])
     store = Store(tmp_path / "s.zarr", mode="a")
     writer = store.begin_clip("a", {}, overwrite=True)
     rgb = writer.frame_array("rgb", (6, 5, 3), np.uint8, shard_frames=4, compress=False)
