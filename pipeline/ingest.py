@@ -3,7 +3,7 @@
 One job per clip (`ingest_clip`), which streams the clip's frames once: read or decode ->
 crop, undistort, resize (`FramePlan`) -> append to the clip's arrays, while accumulating the
 valid-mask statistics and spotting frozen frames. The three stages overlap on threads
-(decode + colour conversion ahead, compression + writing behind; bounded queues) unless
+(decoding ahead, writing behind; bounded queues) unless
 `overlap=False`, so a job keeps about as many cores busy as its stages can; in one process, the
 next clip is opened (source probed, decoder warmed up, group created) while this one streams,
 and a clip is finished (valid mask, small arrays, attributes) while the next one streams.
@@ -291,9 +291,9 @@ def ingest_clip(store_path: str | Path, source: ClipSource, options: IngestOptio
         source: the clip.
         options: the content options.
         threads: decoder threads (0: FFmpeg's choice).
-        overlap: run the clip's stages on three threads (decoding + colour conversion ahead of
-            resampling and the statistics, compression + writing behind them: FFmpeg, PyAV's
-            conversion, OpenCV and Blosc release the GIL); False runs them one after another on
+        overlap: run the clip's stages on three threads (decoding ahead of resampling and the
+            statistics, compression + writing behind them: FFmpeg, OpenCV, Blosc and file
+            writes release the GIL); False runs them one after another on
             this thread. Same content either way.
         progress: called with the number of frames processed since the last call.
 

@@ -18,12 +18,11 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-from pathlib import Path
 
 import numpy as np
 import zarr
 
-from prism.pipeline.zarr_metadata import document, write_atomic
+from prism.pipeline.zarr_metadata import document, local_folder, write_atomic
 
 log = logging.getLogger(__name__)
 
@@ -52,12 +51,12 @@ def write_whole_array(group: zarr.Group, name: str, data: np.ndarray, compressor
     -> Blosc."""
     from zarr.codecs import BloscCodec, BytesCodec
     from zarr.core.chunk_grids import RegularChunkGrid
-    from zarr.storage import LocalStore
 
     data = np.asarray(data)
-    if data.size == 0 or data.ndim == 0 or data.dtype.hasobject or not isinstance(group.store, LocalStore):
+    group_folder = local_folder(group)
+    if data.size == 0 or data.ndim == 0 or data.dtype.hasobject or group_folder is None:
         return False
-    folder = Path(group.store.root) / group.path / name
+    folder = group_folder / name
     if folder.exists():
         return False
     try:

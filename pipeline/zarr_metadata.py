@@ -38,7 +38,8 @@ def document(metadata) -> bytes:
     return metadata.to_buffer_dict(default_buffer_prototype())["zarr.json"].to_bytes()
 
 
-def _folder(node) -> Path | None:
+def local_folder(node) -> Path | None:
+    """The folder of a Zarr array or group on the local disk, or None for another store."""
     from zarr.storage import LocalStore
 
     if not isinstance(node.store, LocalStore):
@@ -50,7 +51,7 @@ def grow_array(array: zarr.Array, length: int) -> bool:
     """Set the length (first dimension) of a v3 `array` that has no chunk beyond it yet, as
     `array.resize` does when growing; False, writing nothing, where Zarr must do it (another
     store, a smaller length, not v3)."""
-    folder = _folder(array)
+    folder = local_folder(array)
     metadata = array.metadata
     if folder is None or getattr(metadata, "zarr_format", None) != 3 or length < array.shape[0]:
         return False
@@ -63,7 +64,7 @@ def set_group_attributes(group: zarr.Group, attributes: dict[str, Any]) -> bool:
     object in memory is not updated); False, writing nothing, where Zarr must do it."""
     from zarr.core.group import GroupMetadata
 
-    folder = _folder(group)
+    folder = local_folder(group)
     metadata = group.metadata
     if folder is None or not isinstance(metadata, GroupMetadata) or metadata.zarr_format != 3 \
             or metadata.consolidated_metadata is not None:
