@@ -202,18 +202,15 @@ class FramePlan:
         chroma = [p[c.y0 // 2:(c.y0 + c.h) // 2, c.x0 // 2:(c.x0 + c.w) // 2] for p in (yuv.u, yuv.v)]
         if not self.undistorts:
             y = cv2.resize(y, (n, n), interpolation=cv2.INTER_AREA)
-            chroma = [cv2.resize(p, (n, n), interpolation=cv2.INTER_AREA if p.shape[0] >= n else cv2.INTER_LINEAR)
-                      for p in chroma]
+            chroma = [_resize_plane(p, n) for p in chroma]
         else:
             chroma_maps = self._chroma_maps
             if self.pre_side != c.w:
                 # Chroma goes onto the pre-scaled luma grid (it holds about that much detail:
                 # 540 chroma samples across a 1080 px crop pre-scaled to 576), where the luma
                 # table applies; at half that grid it would be blurred twice over.
-                side = (self.pre_side, self.pre_side)
-                y = cv2.resize(y, side, interpolation=cv2.INTER_AREA)
-                chroma = [cv2.resize(p, side, interpolation=cv2.INTER_AREA if p.shape[0] >= side[0] else cv2.INTER_LINEAR)
-                          for p in chroma]
+                y = cv2.resize(y, (self.pre_side, self.pre_side), interpolation=cv2.INTER_AREA)
+                chroma = [_resize_plane(p, self.pre_side) for p in chroma]
                 chroma_maps = self._label_maps
             # Outside the source: Y 16, U = V = 128, which is RGB black, as the RGB path's border.
             y = cv2.remap(y, *self._label_maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=16)
@@ -329,6 +326,12 @@ def _build_plan(width: int, height: int, crop: Crop, size: int, camera: Any, tar
         _depth_maps=(depth_x, depth_y),
         _chroma_maps=_chroma_maps(map_x, map_y),
     )
+
+
+def _resize_plane(plane: np.ndarray, side: int) -> np.ndarray:
+    """A square plane resized to side x side: area-filtered down, bilinear up."""
+    interpolation = cv2.INTER_AREA if plane.shape[0] >= side else cv2.INTER_LINEAR
+    return cv2.resize(plane, (side, side), interpolation=interpolation)
 
 
 def _chroma_maps(map_x: np.ndarray, map_y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
