@@ -27,6 +27,7 @@ from __future__ import annotations
 import array
 import concurrent.futures as cf
 import logging
+import math
 import multiprocessing
 import os
 import queue
@@ -499,6 +500,23 @@ class _ClipJob:
 
 
 # ------------------------------------------------------------------------------ planning
+def expected_frames(source: ClipSource, options: IngestOptions) -> int | None:
+    """About how many frames ingest will store from `source` (from its header or file count,
+    after `target_fps` and `max_frames`), for a progress bar; None when it cannot say."""
+    try:
+        info = source.info()
+    except PrismError:  # the clip will fail with this message in its turn
+        return None
+    n = info.n_frames
+    if n is None:
+        return None
+    if options.target_fps is not None and info.fps and options.target_fps < info.fps:
+        n = math.ceil(n * float(options.target_fps) / info.fps)
+    if options.max_frames is not None:
+        n = min(n, options.max_frames)
+    return n
+
+
 def check_up_to_date(store: Store, source: ClipSource, options: IngestOptions) -> ClipResult | None:
     """A "skipped" or "stale" result for a complete clip, or None when the clip must be (re)written."""
     try:
@@ -605,7 +623,8 @@ def run_ingest(sources: Sequence[ClipSource], store_path: str | Path, options: I
                workers: int = 1, shard: tuple[int, int] = (0, 1), overwrite: bool = False,
                threads: int | None = None, overlap: bool = True,
                on_result: Callable[[ClipResult], None] | None = None,
-               on_frames: Callable[[int], None] | None = None) -> IngestSummary:
+               on_frames: Callable[[int], None] | None = None,
+               on_start: Callable[[int, int | None], None] | None = None) -> IngestSummary:
     """Ingest the clips of shard `shard` into the store.
 
     Args:
@@ -620,6 +639,8 @@ def run_ingest(sources: Sequence[ClipSource], store_path: str | Path, options: I
             run one after another on its own thread (its decoder still has `threads`).
         on_result: called with each clip's result as it arrives.
         on_frames: called with frame counts as they are stored (progress).
+        on_start: called once the clips to ingest are known, with their number and about how
+            many frames they will store (`expected_frames`; None when a source cannot say).
 
     Raises:
         InputError: two sources share a clip id, or workers < 1.
@@ -647,6 +668,9 @@ def run_ingest(sources: Sequence[ClipSource], store_path: str | Path, options: I
             todo.append(source)
         else:
             record(verdict)
+    if on_start is not None:
+        counts = [expected_frames(source, options) for source in todo]
+        on_start(len(todo), None if None in counts else sum(counts))
     threads = decoder_threads(workers) if threads is None else threads
     with deferred_interrupt():
         if workers == 1 or len(todo) <= 1:

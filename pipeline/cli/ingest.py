@@ -93,17 +93,26 @@ def ingest(
                + (f", shard {shard_k_n[0]}/{shard_k_n[1]}" if shard else ""))
     start = time.perf_counter()
     bar = tqdm(unit="frame", desc="ingest", dynamic_ncols=True)
-    done = {"clips": 0}
+    done = {"clips": 0, "todo": None}
+
+    def on_start(clips: int, frames: int | None) -> None:
+        # The total is the sources' own frame counts (headers, file counts): an ETA, not a promise.
+        done["todo"] = clips
+        if frames is not None:
+            bar.total = frames
+        bar.set_postfix_str(f"0/{clips} clips")
 
     def on_result(result) -> None:
+        if result.status in ("skipped", "stale"):  # decided before the run, not part of its work
+            return
         done["clips"] += 1
-        bar.set_postfix_str(f"{done['clips']} clip(s) done")
+        bar.set_postfix_str(f"{done['clips']}/{done['todo']} clips")
         if result.status == "failed":
             tqdm.write(f"failed {result.clip_id}: {result.message}")
 
     try:
         summary = run_ingest(sources, store, options, workers=n_workers, shard=shard_k_n, overwrite=overwrite,
-                             threads=threads, on_result=on_result, on_frames=bar.update)
+                             threads=threads, on_result=on_result, on_frames=bar.update, on_start=on_start)
     except KeyboardInterrupt:
         bar.close()
         typer.echo("interrupted: complete clips are kept; rerun the same command to finish the rest", err=True)

@@ -417,3 +417,31 @@ def test_inspect_lists_an_unfinished_clip_as_such(hk_store, tmp_path):
     info = json.loads(runner.invoke(app, ["inspect", str(copy), "--json"]).stdout)
     row = next(r for r in info["clips"] if r["clip"] == "hyperkvasir-unfinished")
     assert row["status"] == "writing" and row["frames"] is None and info["complete"] == 4
+
+
+@pytest.mark.parametrize("dataset, folder, extra", [
+    ("hyperkvasir", "hk", {}),
+    ("endomapper", "em", {"target_fps": 25}),   # 50 fps sources, every other frame
+    ("c3vd", "c3vd", {"max_frames": 3}),
+    ("segcol", "segcol", {}),
+])
+def test_the_progress_total_is_the_frames_ingest_then_stores(raw, tmp_path, dataset, folder, extra):
+    from prism.datasets.registry import enumerate_dataset
+    from prism.pipeline.ingest import IngestOptions, run_ingest
+
+    sources, _ = enumerate_dataset(dataset, raw / folder)
+    options = IngestOptions(size=SIZE, **extra)
+    starts = []
+    summary = run_ingest(sources, tmp_path / "s.zarr", options, on_start=lambda *a: starts.append(a))
+    assert summary.ok and summary.frames > 0
+    assert starts == [(len(sources), summary.frames)]
+    starts.clear()
+    run_ingest(sources, tmp_path / "s.zarr", options, on_start=lambda *a: starts.append(a))
+    assert starts == [(0, 0)]  # everything skipped: nothing to do
+
+
+def test_the_cli_progress_bar_counts_towards_the_total(raw, tmp_path):
+    result = ingest("hyperkvasir", "--root", raw / "hk", "--out", tmp_path / "s.zarr", "--size", SIZE,
+                    "--workers", 1)
+    assert result.exit_code == 0, result.stderr
+    assert "32/32" in result.stderr and "4/4 clips" in result.stderr  # 4 clips x 8 frames
