@@ -8,12 +8,12 @@ Why this shape:
   several worker processes do not oversubscribe the cores.
 - A frame's index in the source is computed from its presentation timestamp (pts), not from
   `frame.index`, which frame threading makes unreliable near the end of a stream.
-- Frames in 4:2:0 YUV with BT.601 colours (what SD endoscopy video is) are handed on as their
-  planes (`Yuv420`, views of the decoder's buffers, no copy): ingest crops and resamples the
-  planes and converts only the stored 288 px image to RGB, instead of converting the whole
-  source frame first (measured: ~0.25 ms of CPU a frame less at 720x576, and less memory
-  traffic). Any other format converts to RGB through PyAV on first use of `rgb`, honouring
-  the frame's own colour space and range.
+- Frames in 4:2:0 YUV with BT.601 or BT.709 colours (SD and HD endoscopy video), limited or
+  full range, are handed on as their planes (`Yuv420`, views of the decoder's buffers, no
+  copy): ingest crops and resamples the planes and converts only the stored 288 px image to
+  RGB, instead of converting the whole source frame first (measured: ~0.25 ms of CPU a frame
+  less at 720x576, and less memory traffic). Any other format converts to RGB through PyAV on
+  first use of `rgb`, honouring the frame's own colour space and range.
 - The RGB conversion (`to_ndarray`) runs with `threads=1`: recent PyAV spawns conversion
   threads per call, which costs more than it saves on one frame and multiplies across workers.
 - A container that promises more frames than it yields (a truncated AVI) is an error, so a
@@ -66,37 +66,61 @@ class VideoInfo:
                 "codec": self.codec, "pixel_format": self.pixel_format}
 
 
-#: FFmpeg colour spaces whose matrix is BT.601's (unspecified, as swscale assumes; BT.470BG;
-#: SMPTE 170M) and colour ranges that are the limited "MPEG" range (unspecified; MPEG).
-BT601_COLORSPACES = (2, 5, 6)
-LIMITED_RANGES = (0, 1)
+#: (Kr, Kb) of the colour matrices the plane path knows, by FFmpeg colour space: BT.709 (1);
+#: unspecified (2, which swscale takes as BT.601), BT.470BG (5) and SMPTE 170M (6), all BT.601.
+KR_KB = {1: (0.2126, 0.0722), 2: (0.299, 0.114), 5: (0.299, 0.114), 6: (0.299, 0.114)}
+#: FFmpeg colour ranges: 0 unspecified and 1 MPEG are limited (Y 16-235); 2 JPEG is full.
+FULL_RANGE = 2
+_matrices: dict[tuple[int, bool], np.ndarray] = {}
+
+
+def yuv_to_rgb_matrix(colorspace: int, full_range: bool) -> np.ndarray:
+    """float32 (3, 4): RGB = M @ (Y, U, V, 1) for a colour space of `KR_KB` (ITU-R BT.601 /
+    BT.709: R = Y + 2(1 - Kr) Cr, B = Y + 2(1 - Kb) Cb, G from Y = Kr R + Kg G + Kb B), with Y,
+    Cb, Cr first scaled from the limited range (16-235, 16-240) unless `full_range`."""
+    key = (colorspace, bool(full_range))
+    if key not in _matrices:
+        kr, kb = KR_KB[colorspace]
+        kg = 1.0 - kr - kb
+        ys, cs = (1.0, 1.0) if full_range else (255 / 219, 255 / 224)
+        m = np.array([[ys, 0.0, 2 * (1 - kr) * cs],
+                      [ys, -2 * kb * (1 - kb) / kg * cs, -2 * kr * (1 - kr) / kg * cs],
+                      [ys, 2 * (1 - kb) * cs, 0.0]])
+        offset = np.array([0.0 if full_range else 16.0, 128.0, 128.0])
+        _matrices[key] = np.hstack([m, -(m @ offset)[:, None]]).astype(np.float32)
+    return _matrices[key]
 
 
 class Yuv420:
-    """The three planes of a decoded 4:2:0 frame in BT.601 limited-range YUV (views of the
-    decoder's buffers, which this object keeps alive; never written to).
+    """The three planes of a decoded 4:2:0 frame (views of the decoder's buffers, which this
+    object keeps alive; never written to), with what it takes to turn them into RGB.
 
     Attributes:
         y: uint8 (H, W) luma.
         u, v: uint8 (H/2, W/2) chroma (Cb, Cr), each sample centred on a 2x2 block of luma.
+        matrix: float32 (3, 4), RGB = matrix @ (Y, U, V, 1) (`yuv_to_rgb_matrix`).
+        black: the luma of black (16 in the limited range, 0 in the full range).
     """
 
-    __slots__ = ("y", "u", "v", "_frame")
+    __slots__ = ("y", "u", "v", "matrix", "black", "_frame")
 
-    def __init__(self, frame) -> None:
+    def __init__(self, frame, full_range: bool) -> None:
         self._frame = frame
         self.y, self.u, self.v = (np.frombuffer(p, np.uint8).reshape(p.height, p.line_size)[:, :p.width]
                                   for p in frame.planes)
+        self.matrix = yuv_to_rgb_matrix(frame.colorspace, full_range)
+        self.black = 0 if full_range else 16
 
     @classmethod
     def of(cls, frame) -> "Yuv420 | None":
-        """The planes of a PyAV frame, or None when it is not 4:2:0 BT.601 limited range with
-        an even size (then convert it through PyAV instead)."""
-        if frame.format.name != "yuv420p" or frame.width % 2 or frame.height % 2:
+        """The planes of a PyAV frame, or None when it is not 4:2:0 of an even size in a colour
+        space of `KR_KB` (then convert it through PyAV instead)."""
+        name = frame.format.name
+        if name not in ("yuv420p", "yuvj420p") or frame.width % 2 or frame.height % 2:
             return None
-        if frame.colorspace not in BT601_COLORSPACES or frame.color_range not in LIMITED_RANGES:
+        if frame.colorspace not in KR_KB:
             return None
-        return cls(frame)
+        return cls(frame, full_range=name == "yuvj420p" or frame.color_range == FULL_RANGE)
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -113,7 +137,7 @@ class DecodedFrame:
 
     Attributes:
         index: the frame's index in the source (0-based), from its timestamp.
-        yuv: the frame's planes when it is 4:2:0 BT.601 (`Yuv420.of`), else None.
+        yuv: the frame's planes when it is 4:2:0 in a known colour space (`Yuv420.of`), else None.
         rgb: uint8 (H, W, 3) RGB, converted on first use.
     """
 

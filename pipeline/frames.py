@@ -22,7 +22,7 @@ Why these filters:
 
 Colour from video (`rgb_from_yuv`): a 4:2:0 frame's planes are cropped and resampled as they
 are, luma and chroma to the stored size, with the same filters and geometry as above, and
-only the stored image is converted to RGB (the exact BT.601 formula). Converting the whole
+only the stored image is converted to RGB (the exact BT.601 or BT.709 formula). Converting the whole
 source frame first (swscale's fast integer path), then resampling three channels, cost ~0.3 ms
 of CPU a frame more at 720x576, and its mean error against an exact float conversion was 1.2
 grey levels, where this one's is 0.4 (chroma at full stored resolution, as the source holds it
@@ -47,12 +47,6 @@ log = logging.getLogger(__name__)
 
 #: The colour image is area-downscaled to about this multiple of the target before the remap.
 PRE_SCALE = 2.0
-#: BT.601 limited-range YUV -> RGB (ITU-R BT.601: Y 16-235, Cb/Cr 16-240 around 128), as the
-#: 3x4 matrix of `cv2.transform` on (Y, U, V, 1); OpenCV rounds and saturates to uint8.
-_BT601 = np.array([[255 / 219, 0.0, 1.402 * 255 / 224],
-                   [255 / 219, -0.344136 * 255 / 224, -0.714136 * 255 / 224],
-                   [255 / 219, 1.772 * 255 / 224, 0.0]])
-_BT601_TO_RGB = np.hstack([_BT601, -(_BT601 @ np.array([16.0, 128.0, 128.0]))[:, None]]).astype(np.float32)
 #: Grey level (0-255) above which a pixel is inside the scope's field, for `--crop auto`.
 FIELD_THRESHOLD = 20
 
@@ -193,8 +187,9 @@ class FramePlan:
         return not (c.x0 % 2 or c.y0 % 2 or c.w % 2 or self.pre_side % 2)
 
     def rgb_from_yuv(self, yuv: Any) -> np.ndarray:
-        """A 4:2:0 BT.601 frame (`prism.pipeline.decode.Yuv420`) -> (size, size, 3) uint8
-        stored frame: each plane cropped and resampled to the stored size, then converted."""
+        """A 4:2:0 frame (`prism.pipeline.decode.Yuv420`) -> (size, size, 3) uint8 stored
+        frame: each plane cropped and resampled to the stored size, then converted with the
+        frame's own colour matrix."""
         if not self.resamples_planes:
             return self.rgb(yuv.to_rgb())
         c, n = self.crop, self.size
@@ -212,11 +207,12 @@ class FramePlan:
                 y = cv2.resize(y, (self.pre_side, self.pre_side), interpolation=cv2.INTER_AREA)
                 chroma = [_resize_plane(p, self.pre_side) for p in chroma]
                 chroma_maps = self._label_maps
-            # Outside the source: Y 16, U = V = 128, which is RGB black, as the RGB path's border.
-            y = cv2.remap(y, *self._label_maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=16)
+            # Outside the source: black luma, U = V = 128: RGB black, as the RGB path's border.
+            y = cv2.remap(y, *self._label_maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                          borderValue=yuv.black)
             chroma = [cv2.remap(p, *chroma_maps, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
                                 borderValue=128) for p in chroma]
-        return cv2.transform(cv2.merge([y, *chroma]), _BT601_TO_RGB)
+        return cv2.transform(cv2.merge([y, *chroma]), yuv.matrix)
 
     def depth(self, depth_mm: np.ndarray) -> np.ndarray:
         """(H, W) float depth in mm, 0 = unknown -> (size, size) float32, nearest samples only."""

@@ -88,10 +88,10 @@ def test_bt601_420_frames_come_as_planes_and_rgb_is_pyav_conversion(tmp_path):
         np.testing.assert_array_equal(d.yuv.to_rgb(), e)
 
 
-def test_other_colour_spaces_ranges_and_formats_are_not_taken_as_bt601_planes():
+def test_which_frames_come_as_planes_and_with_which_colour_matrix():
     import av
 
-    from prism.pipeline.decode import Yuv420
+    from prism.pipeline.decode import Yuv420, yuv_to_rgb_matrix
 
     def frame(fmt="yuv420p", w=16, h=12, colorspace=None, color_range=None):
         f = av.VideoFrame(w, h, fmt)
@@ -101,11 +101,26 @@ def test_other_colour_spaces_ranges_and_formats_are_not_taken_as_bt601_planes():
             f.color_range = color_range
         return f
 
-    assert Yuv420.of(frame()) is not None
-    assert Yuv420.of(frame(colorspace=5, color_range=1)) is not None  # BT.470BG, MPEG range
-    assert Yuv420.of(frame(colorspace=1)) is None      # BT.709: PyAV converts with its matrix
-    assert Yuv420.of(frame(color_range=2)) is None     # full ("JPEG") range
-    assert Yuv420.of(frame("yuvj420p")) is None
+    def matrix_and_black(f):
+        yuv = Yuv420.of(f)
+        return None if yuv is None else (yuv.matrix.round(4).tolist(), yuv.black)
+
+    bt601, bt709 = yuv_to_rgb_matrix(2, False), yuv_to_rgb_matrix(1, False)
+    # The standard coefficients (ITU-R BT.601 and BT.709, limited range).
+    np.testing.assert_allclose(bt601[:, :3], [[1.1644, 0, 1.5960], [1.1644, -0.3918, -0.8130], [1.1644, 2.0172, 0]],
+                               atol=1e-4)
+    np.testing.assert_allclose(bt709[:, :3], [[1.1644, 0, 1.7927], [1.1644, -0.2132, -0.5329], [1.1644, 2.1124, 0]],
+                               atol=1e-4)
+    np.testing.assert_allclose(bt601 @ [16, 128, 128, 1], 0, atol=1e-3)    # black
+    np.testing.assert_allclose(bt709 @ [235, 128, 128, 1], 255, atol=1e-3)  # white
+    assert matrix_and_black(frame()) == (bt601.round(4).tolist(), 16)       # unspecified: as swscale, BT.601
+    assert matrix_and_black(frame(colorspace=5, color_range=1)) == (bt601.round(4).tolist(), 16)
+    assert matrix_and_black(frame(colorspace=1)) == (bt709.round(4).tolist(), 16)
+    full = yuv_to_rgb_matrix(2, True)
+    np.testing.assert_allclose(full @ [255, 128, 128, 1], 255, atol=1e-3)
+    assert matrix_and_black(frame(color_range=2)) == (full.round(4).tolist(), 0)
+    assert matrix_and_black(frame("yuvj420p")) == (full.round(4).tolist(), 0)
+    assert Yuv420.of(frame(colorspace=9)) is None       # BT.2020: PyAV converts it
     assert Yuv420.of(frame("yuv422p")) is None
     assert Yuv420.of(frame("rgb24")) is None
     assert Yuv420.of(frame(w=18, h=11)) is None         # odd height: chroma does not tile it

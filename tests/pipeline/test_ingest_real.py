@@ -160,13 +160,17 @@ def test_real_h264_video_with_b_frames_stores_every_frame_once_in_order(shared_d
     clip, sub = Store(full).clip(clip_id), Store(half).clip(clip_id)
     assert clip.n_frames == 600 and clip.attrs["fps"] == 6.0 and clip.attrs["crop"] == [96, 0, 192, 192]
     np.testing.assert_array_equal(clip.read("frame_index"), np.arange(600))
-    # An independent decode: one thread, no timestamps, frames counted as they come out.
+    # An independent decode: one thread, no timestamps, frames counted as they come out, each
+    # resampled by the same plan (BT.709 4:2:0: from its planes, `FramePlan.rgb_from_yuv`).
+    from prism.pipeline.decode import Yuv420
+    from prism.pipeline.frames import Crop, plan_frames
+
+    plan = plan_frames(384, 192, Crop(96, 0, 192, 192), 48)
     with av.open(str(video)) as container:
-        decoded = [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
+        decoded = [plan.rgb_from_yuv(Yuv420.of(f)) for f in container.decode(video=0)]
     assert len(decoded) == 600
     for k in (0, 1, 2, 3, 299, 598, 599):
-        expected = cv2.resize(decoded[k][:, 96:288], (48, 48), interpolation=cv2.INTER_AREA)
-        np.testing.assert_array_equal(clip.read("rgb", k), expected)
+        np.testing.assert_array_equal(clip.read("rgb", k), decoded[k])
     assert sub.n_frames == 300 and sub.attrs["fps"] == 3.0 and sub.attrs["source_fps"] == 6.0
     np.testing.assert_array_equal(sub.read("frame_index"), np.arange(0, 600, 2))
     np.testing.assert_array_equal(sub.read("rgb"), clip.read("rgb")[::2])
