@@ -283,12 +283,12 @@ class _ClipWriter:
         return self.writer.finish({**attrs, "frozen": self.frozen, "valid_mask": valid_info})
 
 
-def ingest_clip(store_path: str | Path, source: ClipSource, options: IngestOptions, *, threads: int = 0,
+def ingest_clip(store_path: Store | str | Path, source: ClipSource, options: IngestOptions, *, threads: int = 0,
                 overlap: bool = True, progress: Callable[[int], None] | None = None) -> ClipResult:
     """Ingest one clip into the store; never raises for a problem of this clip's input.
 
     Args:
-        store_path: the store (created if needed).
+        store_path: the store (created if needed), or an open writable Store.
         source: the clip.
         options: the content options.
         threads: decoder threads (0: FFmpeg's choice).
@@ -326,7 +326,7 @@ class _StreamedClip:
         return self._result
 
 
-def stream_clip(store_path: str | Path, source: ClipSource, options: IngestOptions, *, threads: int = 0,
+def stream_clip(store_path: Store | str | Path, source: ClipSource, options: IngestOptions, *, threads: int = 0,
                 overlap: bool = True, progress: Callable[[int], None] | None = None) -> _StreamedClip:
     """Store every frame of one clip (see `ingest_clip`); the clip is complete once the
     returned object's `finish()` has returned "ingested". Never raises for a problem of this
@@ -580,6 +580,10 @@ def _die_with_parent() -> None:
         log.debug("could not tie the worker's life to its parent", exc_info=True)
 
 
+#: A worker's open store, by path: opening one reads its metadata, and a worker takes many clips.
+_worker_stores: dict[str, Store] = {}
+
+
 def _worker_job(store_path: str, source: ClipSource, options: IngestOptions, threads: int,
                 overlap: bool) -> ClipResult:
     def report(n: int) -> None:
@@ -587,7 +591,13 @@ def _worker_job(store_path: str, source: ClipSource, options: IngestOptions, thr
             _progress_queue.put(n)
 
     with deferred_interrupt():  # a terminal's Ctrl-C reaches the workers too
-        return ingest_clip(store_path, source, options, threads=threads, overlap=overlap, progress=report)
+        store = _worker_stores.get(store_path)
+        if store is None:
+            try:
+                store = _worker_stores[store_path] = Store(store_path, "a")
+            except PrismError:  # reported as this clip's failure, as ingest_clip would
+                store = store_path
+        return ingest_clip(store, source, options, threads=threads, overlap=overlap, progress=report)
 
 
 def _context():
