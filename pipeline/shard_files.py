@@ -19,13 +19,12 @@ Array metadata (shape, resizing) is still written by Zarr.
 from __future__ import annotations
 
 import logging
-import os
 import sys
-import uuid
-from pathlib import Path
 
 import numpy as np
 import zarr
+
+from prism.pipeline.zarr_metadata import local_folder, write_atomic
 
 log = logging.getLogger(__name__)
 
@@ -99,7 +98,7 @@ class ShardFiles:
         self._blosc = None if blosc is RAW else blosc._blosc_codec
         self._dtype = np.dtype(array.dtype)
         self._frame_shape = tuple(array.shape[1:])
-        self._root = Path(array.store.root) / array.path
+        self._root = local_folder(array)
         shard_shape = tuple(array.metadata.chunk_grid.chunk_shape)
         self.shard_frames = int(shard_shape[0])
         self._index_shape = (self.shard_frames, *(1 for _ in self._frame_shape), 2)
@@ -141,17 +140,7 @@ class ShardFiles:
         key = self._array.metadata.encode_chunk_key((shard, *(0 for _ in self._frame_shape)))
         path = self._root / key
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f"{path.name}.{uuid.uuid4().hex}.partial")
-        try:
-            with open(tmp, "wb") as f:
-                for chunk in chunks:
-                    f.write(chunk)
-                f.write(index_bytes)
-                f.write(checksum)
-            os.replace(tmp, path)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
+        write_atomic(path, *chunks, index_bytes, checksum)
 
     def read(self, start: int, stop: int, length: int) -> np.ndarray:
         """Frames [start, stop) of an array of `length` frames, decoded straight from its shard

@@ -19,12 +19,14 @@ from typing import Any
 import zarr
 
 
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write `data` to `path` through a temporary file in the same folder, then rename."""
+def write_atomic(path: Path, *parts) -> None:
+    """Write `parts` (bytes-like, one after another) to `path` through a temporary file in the
+    same folder, then rename: a reader sees the old file or the whole new one."""
     tmp = path.with_name(f"{path.name}.{uuid.uuid4().hex}.partial")
     try:
         with open(tmp, "wb") as f:
-            f.write(data)
+            for part in parts:
+                f.write(part)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
