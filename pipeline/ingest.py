@@ -685,7 +685,7 @@ def run_ingest(sources: Sequence[ClipSource], store_path: str | Path, options: I
     with deferred_interrupt():
         if workers == 1 or len(todo) <= 1:
             with _opencv_threads(1):
-                _run_here(todo, store.path, options, threads, overlap, record, on_frames)
+                _run_here(todo, store, options, threads, overlap, record, on_frames)
         else:
             _run_pool(todo, str(store.path), options, min(workers, len(todo)), threads, overlap, record, on_frames)
     summary.results.sort(key=lambda r: r.clip_id)
@@ -696,15 +696,15 @@ def _open_job(store: Store, source: ClipSource, options: IngestOptions, threads:
     return _ClipJob(store, source, options, threads, overlap).open()
 
 
-def _run_here(todo, store_path, options, threads, overlap, record, on_frames) -> None:
+def _run_here(todo, store: Store, options, threads, overlap, record, on_frames) -> None:
     """The clips one after another in this process. Overlapped, the next clip is opened (its
     source checked and probed, the decoder warmed up, its group created: tens of ms, most of it
     waiting) while this one streams, and a clip is finished (valid mask, small arrays,
-    attributes) while the next one streams, so the cores are not left idle between clips."""
+    attributes) while the next one streams, so the cores are not left idle between clips. Every
+    clip uses `store`, the run's own (opening a store reads its metadata)."""
     finishing: _StreamedClip | None = None
     opening: Background | None = None  # the next clip's job, opening on a thread
     stop = current_interrupt()
-    store = Store(store_path, "a")  # one for every clip: opening a store reads its metadata
     try:
         for k, source in enumerate(todo):
             stop.check()
