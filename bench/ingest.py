@@ -272,19 +272,22 @@ def stage_breakdown(video: Path, work: Path) -> dict[str, float]:
 
 
 _MEMORY_SCRIPT = """
-import resource, sys
+import sys
+sys.path.insert(0, sys.argv[3])
+from bench._memory import peak_rss_bytes
 from prism.datasets.registry import enumerate_dataset
 from prism.pipeline.ingest import IngestOptions, run_ingest
 sources, _ = enumerate_dataset("hyperkvasir", sys.argv[1])
 summary = run_ingest(sources, sys.argv[2], IngestOptions(size=288), workers=1)
 assert summary.ok, summary.results
-print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, summary.frames)
+print(peak_rss_bytes() // 1024, summary.frames)
 """
 
 
 def peak_memory_kb(root: Path, store: Path) -> tuple[int, int]:
     shutil.rmtree(store, ignore_errors=True)
-    done = subprocess.run([sys.executable, "-c", _MEMORY_SCRIPT, str(root), str(store)], capture_output=True,
+    done = subprocess.run([sys.executable, "-c", _MEMORY_SCRIPT, str(root), str(store),
+                           str(Path(__file__).resolve().parents[1])], capture_output=True,
                           text=True, check=True)
     kb, frames = done.stdout.split()
     return int(kb), int(frames)

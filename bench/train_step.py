@@ -32,7 +32,6 @@ import json
 import multiprocessing as mp
 import os
 import platform
-import resource
 import shutil
 import sys
 import tempfile
@@ -129,7 +128,9 @@ def _measure_step(preset: str, mode: str, batch: int, size: int, steps: int, war
     if dev.type == "cuda":
         peak = torch.cuda.max_memory_allocated(dev)
     else:
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # KiB on Linux
+        from _memory import peak_rss_bytes
+
+        peak = peak_rss_bytes()  # this process's own: ru_maxrss would include the parent's
     return {"preset": preset, "mode": mode, "device": device, "samples_per_s": batch * steps / elapsed,
             "step_s": elapsed / steps, "warmup_s": warmup_s, "peak_bytes": peak}
 
