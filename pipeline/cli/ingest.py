@@ -92,33 +92,43 @@ def ingest(
     typer.echo(f"ingest {name}: {len(sources)} clip(s) from {raw} into {store}"
                + (f", shard {shard_k_n[0]}/{shard_k_n[1]}" if shard else ""))
     start = time.perf_counter()
-    bar = tqdm(unit="frame", desc="ingest", dynamic_ncols=True)
+    # The bar is made once the total is known: made earlier, it would print a line of its own
+    # without one ("0frame [00:00, ?frame/s]") before the first with it.
+    bar: tqdm | None = None
     done = {"clips": 0, "todo": None}
 
     def on_start(clips: int, frames: int | None) -> None:
+        nonlocal bar
         # The total is the sources' own frame counts (headers, file counts): an ETA, not a promise.
         done["todo"] = clips
-        if frames is not None:
-            bar.total = frames
+        bar = tqdm(unit="frame", desc="ingest", dynamic_ncols=True, total=frames)
         bar.set_postfix_str(f"0/{clips} clips")
+
+    def on_frames(n: int) -> None:
+        if bar is not None:
+            bar.update(n)
 
     def on_result(result) -> None:
         if result.status in ("skipped", "stale"):  # decided before the run, not part of its work
             return
         done["clips"] += 1
-        bar.set_postfix_str(f"{done['clips']}/{done['todo']} clips")
+        if bar is not None:
+            bar.set_postfix_str(f"{done['clips']}/{done['todo']} clips")
+        tell = bar.write if bar is not None else typer.echo
         if result.status == "failed":
-            tqdm.write(f"failed {result.clip_id}: {result.message}")
+            tell(f"failed {result.clip_id}: {result.message}")
 
     try:
         summary = run_ingest(sources, store, options, workers=n_workers, shard=shard_k_n, overwrite=overwrite,
-                             threads=threads, on_result=on_result, on_frames=bar.update, on_start=on_start)
+                             threads=threads, on_result=on_result, on_frames=on_frames, on_start=on_start)
     except KeyboardInterrupt:
-        bar.close()
+        if bar is not None:
+            bar.close()
         typer.echo("interrupted: complete clips are kept; rerun the same command to finish the rest", err=True)
         raise typer.Exit(EXIT_INTERRUPTED) from None
     finally:
-        bar.close()  # before any error line, which would otherwise land on the bar's line
+        if bar is not None:
+            bar.close()  # before any error line, which would otherwise land on the bar's line
     seconds = time.perf_counter() - start
     parts = [f"{summary.count('ingested')} ingested ({summary.frames} frames)",
              f"{summary.count('skipped')} skipped (complete)"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 from pathlib import Path
 
@@ -445,3 +446,6 @@ def test_the_cli_progress_bar_counts_towards_the_total(raw, tmp_path):
                     "--workers", 1)
     assert result.exit_code == 0, result.stderr
     assert "32/32" in result.stderr and "4/4 clips" in result.stderr  # 4 clips x 8 frames
+    # Made once the total is known: no line without one ("0frame [00:00, ?frame/s]") first.
+    bars = [line for line in re.split(r"[\r\n]", result.stderr) if line.startswith("ingest:")]
+    assert bars and all("/32 " in line for line in bars), bars
