@@ -1,6 +1,6 @@
 """Ingest benchmark: ratios measured side by side in one run, on a synthetic Hyper-Kvasir-like set.
 
-    python bench/ingest.py [--clips 4] [--frames 250] [--repeat 3] [--work DIR] [--h264]
+    python bench/ingest.py [--clips 4] [--frames 250] [--repeat 3] [--work DIR] [--h264] [--hd]
 
 Measures, on the same 720x576 AVI files (MPEG-4 Part 2, yuv420p, about 15 Mbit/s: the sensor
 noise of the synthetic frames), wall time and CPU time (all threads and worker processes):
@@ -25,7 +25,10 @@ noise of the synthetic frames), wall time and CPU time (all threads and worker p
   target <= 1.2x;
 - with `--h264`, ingest time vs decode-only on the same set re-encoded as H.264 (libx264, crf
   18), for information: Hyper-Kvasir does not document its codec, and the ratio depends on how
-  much decoding costs against ingest's own work.
+  much decoding costs against ingest's own work;
+- with `--hd`, the same on an EndoMapper-like set (2 clips x 200 frames at 1440x1080, 50 fps
+  MPEG-4 `.mov`, Kannala-Brandt calibration), for information: the 1080 px crop is
+  pre-downscaled before the remap, the work an SD set never does.
 
 Runs are interleaved (a burst of load elsewhere hits every variant alike) and each figure is the
 median of `--repeat` runs. Results are printed and written as JSON to bench/out/ingest.json.
@@ -60,6 +63,8 @@ from prism.pipeline.cameras import hyperkvasir_default_camera, paper_target_pinh
 from prism.pipeline.ingest import IngestOptions, decoder_threads, run_ingest  # noqa: E402
 
 SIZE = (720, 576)
+#: EndoMapper's frame size, for `--hd`.
+HD_SIZE = (1440, 1080)
 
 
 def _videos(root: Path) -> list[Path]:
@@ -88,9 +93,9 @@ def decode_only(videos: list[Path], rgb: bool, threads: int) -> tuple[int, float
 
 
 def ingest_once(root: Path, store: Path, workers: int, threads: int | None = None,
-                overlap: bool = True) -> tuple[int, float, float]:
+                overlap: bool = True, dataset: str = "hyperkvasir") -> tuple[int, float, float]:
     shutil.rmtree(store, ignore_errors=True)
-    sources, _ = enumerate_dataset("hyperkvasir", root)
+    sources, _ = enumerate_dataset(dataset, root)
     start, cpu = time.perf_counter(), _cpu_seconds()
     summary = run_ingest(sources, store, IngestOptions(size=288), workers=workers, threads=threads, overlap=overlap)
     seconds, cpu = time.perf_counter() - start, _cpu_seconds() - cpu
@@ -302,6 +307,8 @@ def main() -> None:
     parser.add_argument("--work", type=Path, default=None, help="working folder (default: a temporary one)")
     parser.add_argument("--h264", action="store_true",
                         help="also time decode-only and ingest on an H.264 copy of the set (info)")
+    parser.add_argument("--hd", action="store_true",
+                        help="also time decode-only and ingest on an EndoMapper-like set at 1440x1080 (info)")
     args = parser.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="prism-bench-ingest-"))
     work.mkdir(parents=True, exist_ok=True)
@@ -330,6 +337,14 @@ def main() -> None:
         h264_videos = transcode_h264(raw, h264_root)
         variants["decode_only_h264"] = lambda: decode_only(h264_videos, rgb=False, threads=w1_threads)
         variants["ingest_w1_h264"] = lambda: ingest_once(h264_root, work / "w1_h264.zarr", 1)
+    if args.hd:
+        hd_root = work / "endomapper_hd"
+        if not hd_root.exists():
+            print(f"writing 2 clips x 200 frames at {HD_SIZE[0]}x{HD_SIZE[1]} to {hd_root} ...", flush=True)
+            write_dataset("endomapper", hd_root, 2, 200, HD_SIZE, seed=0, source=bench_source)
+        hd_videos = sorted(hd_root.rglob("*.mov"))
+        variants["decode_only_hd"] = lambda: decode_only(hd_videos, rgb=False, threads=w1_threads)
+        variants["ingest_w1_hd"] = lambda: ingest_once(hd_root, work / "w1_hd.zarr", 1, dataset="endomapper")
     timings: dict[str, list[tuple[int, float, float]]] = {k: [] for k in variants}
     for _ in range(args.repeat):
         for key, run in variants.items():
@@ -379,13 +394,16 @@ def main() -> None:
     }
     if args.h264:
         ratios["ingest_time_vs_decode_only_h264"] = fps("decode_only_h264") / fps("ingest_w1_h264")
+    if args.hd:
+        ratios["ingest_time_vs_decode_only_hd"] = fps("decode_only_hd") / fps("ingest_w1_hd")
     targets = {"ingest_time_vs_decode_only": "<= 1.5", "ingest_time_vs_decode_rgb": "(info)",
                "ingest_cpu_vs_decode_only_cpu": "(info)", "speedup_vs_reference": ">= 3",
                "speedup_workers_2_vs_1": ">= 1.7",
                "speedup_workers_2_vs_1_bound": "(info: min(2, cores) / cores one worker can use)",
                "speedup_workers_2_vs_1_one_thread_per_job": "(info)",
                "speedup_workers_2_vs_1_less_pool_startup": "(info)", "memory_long_vs_short": "<= 1.2",
-               "ingest_time_vs_decode_only_h264": "(info: the same set as H.264)"}
+               "ingest_time_vs_decode_only_h264": "(info: the same set as H.264)",
+               "ingest_time_vs_decode_only_hd": "(info: 1440x1080 EndoMapper-like, Kannala-Brandt)"}
     results["ratios"] = ratios
     print(f"\n{results['frames']} frames of {SIZE[0]}x{SIZE[1]} -> 288x288, {cpus} CPU(s), "
           f"load average {results['load_average'][0]:.1f} during the run; medians of {args.repeat} "

@@ -10,8 +10,9 @@ image) to that pre-scaled crop.
 
 Why these filters:
 - colour: `remap` has no area filter, so going from 1080 px straight to 288 px with a bilinear
-  remap aliases. The crop is first area-downscaled to about twice the target, then remapped
-  bilinearly with a table built for that scale. Without a camera (no undistortion) the crop
+  remap aliases. The crop is first area-downscaled to about twice the target (by a whole
+  factor where one fits, `pre_scaled_side`), then remapped bilinearly with a table built for
+  that scale. Without a camera (no undistortion) the crop
   is area-resized to the target directly.
 - depth: never interpolated across edges (a bilinear blend of a fold and the wall behind it
   is a surface that does not exist): nearest-neighbour samples of the full-resolution crop,
@@ -47,6 +48,8 @@ log = logging.getLogger(__name__)
 
 #: The colour image is area-downscaled to about this multiple of the target before the remap.
 PRE_SCALE = 2.0
+#: ... or by a whole factor, when that leaves at least this multiple (see `pre_scaled_side`).
+MIN_WHOLE_PRE_SCALE = 1.5
 #: Grey level (0-255) above which a pixel is inside the scope's field, for `--crop auto`.
 FIELD_THRESHOLD = 20
 
@@ -202,8 +205,9 @@ class FramePlan:
             chroma_maps = self._chroma_maps
             if self.pre_side != c.w:
                 # Chroma goes onto the pre-scaled luma grid (it holds about that much detail:
-                # 540 chroma samples across a 1080 px crop pre-scaled to 576), where the luma
-                # table applies; at half that grid it would be blurred twice over.
+                # 540 chroma samples across a 1080 px crop pre-scaled to 540, used as they
+                # are), where the luma table applies; at half that grid it would be blurred
+                # twice over.
                 y = cv2.resize(y, (self.pre_side, self.pre_side), interpolation=cv2.INTER_AREA)
                 chroma = [_resize_plane(p, self.pre_side) for p in chroma]
                 chroma_maps = self._label_maps
@@ -304,9 +308,7 @@ def _build_plan(width: int, height: int, crop: Crop, size: int, camera: Any, tar
     if (int(camera.width), int(camera.height)) != (width, height):
         raise InputError("camera", f"describes {camera.width}x{camera.height} frames, the frames are {width}x{height}")
     cam_crop = camera.cropped(crop.x0, crop.y0, crop.w, crop.h)
-    pre_side = crop.w
-    if crop.w > PRE_SCALE * size:
-        pre_side = int(round(PRE_SCALE * size))
+    pre_side = pre_scaled_side(crop.w, size)
     cam_pre = cam_crop if pre_side == crop.w else cam_crop.scaled(pre_side / crop.w, pre_side / crop.w)
     map_x, map_y = build_remap(cam_pre, target)
     depth_x, depth_y = build_remap(cam_crop, target) if pre_side != crop.w else (map_x, map_y)
@@ -324,8 +326,30 @@ def _build_plan(width: int, height: int, crop: Crop, size: int, camera: Any, tar
     )
 
 
+def pre_scaled_side(crop_side: int, size: int) -> int:
+    """Side of the crop after the area pre-downscale that precedes the remap (`crop_side`
+    itself when it is at most PRE_SCALE x `size`: no pre-downscale).
+
+    The bilinear remap must not step more than PRE_SCALE source pixels per stored pixel (it
+    would alias), so a larger crop is area-downscaled first: by the whole factor k that brings
+    it to at most PRE_SCALE x size when k divides the side and leaves at least
+    MIN_WHOLE_PRE_SCALE x size (1080 -> 540 for 288 px), otherwise to PRE_SCALE x size
+    exactly. A whole factor matters: OpenCV's INTER_AREA averages k x k blocks for it, ~50
+    times faster than a fractional factor (1080 -> 540 takes 0.1 ms of CPU, 1080 -> 576 took
+    5 ms), and a 4:2:0 frame's chroma (540 px for a 1080 px crop) then needs no resampling."""
+    if crop_side <= PRE_SCALE * size:
+        return crop_side
+    factor = math.ceil(crop_side / (PRE_SCALE * size))
+    if crop_side % factor == 0 and crop_side // factor >= MIN_WHOLE_PRE_SCALE * size:
+        return crop_side // factor
+    return int(round(PRE_SCALE * size))
+
+
 def _resize_plane(plane: np.ndarray, side: int) -> np.ndarray:
-    """A square plane resized to side x side: area-filtered down, bilinear up."""
+    """A square plane resized to side x side: area-filtered down, bilinear up, as it is when
+    it has that size already (a view: the callers only read it)."""
+    if plane.shape[0] == side:
+        return plane
     interpolation = cv2.INTER_AREA if plane.shape[0] >= side else cv2.INTER_LINEAR
     return cv2.resize(plane, (side, side), interpolation=interpolation)
 

@@ -53,14 +53,32 @@ def test_without_camera_colour_is_an_area_resize_of_the_crop():
     assert plan.K is None and plan.geometric_valid.all()
 
 
-def test_undistorting_a_pure_rescale_matches_an_area_resize():
+@pytest.mark.parametrize("crop_side, size, pre_side", [
+    (576, 288, 576),    # Hyper-Kvasir's crop: already 2x the target, no pre-downscale
+    (540, 288, 540),    # half-resolution C3VD: smaller than 2x, none either
+    (1080, 288, 540),   # EndoMapper, SegCol, full C3VD: a whole factor 2 (1.875x the target)
+    (2160, 288, 540),   # 4K: a whole factor 4
+    (1024, 288, 512),
+    (720, 288, 576),    # a whole factor would leave 1.25x: the fractional 2x instead
+    (1082, 288, 541),
+    (1081, 288, 576),   # 1081 / 2 is not whole: fractional
+])
+def test_the_pre_downscale_uses_a_whole_factor_where_one_leaves_enough(crop_side, size, pre_side):
+    from prism.pipeline.frames import pre_scaled_side
+
+    assert pre_scaled_side(crop_side, size) == pre_side
+
+
+@pytest.mark.parametrize("side, pre_side", [(600, 150), (610, 192)])
+def test_undistorting_a_pure_rescale_matches_an_area_resize(side, pre_side):
     # A remap whose table is a plain rescale must give (almost) the area-resized image: the
-    # pre-downscale and the table's pixel-centre geometry are right.
+    # pre-downscale (by a whole factor for 600 px, a fractional one for 610 px) and the
+    # table's pixel-centre geometry are right.
     rng = np.random.default_rng(2)
-    frame = cv2.GaussianBlur(rng.integers(0, 255, (600, 600, 3), dtype=np.uint8), (0, 0), 4)
-    camera = _pinhole_like_target(600, 96)
-    plan = plan_frames(600, 600, Crop(0, 0, 600, 600), 96, camera, paper_target_pinhole(96))
-    assert plan.pre_side == 192
+    frame = cv2.GaussianBlur(rng.integers(0, 255, (side, side, 3), dtype=np.uint8), (0, 0), 4)
+    camera = _pinhole_like_target(side, 96)
+    plan = plan_frames(side, side, Crop(0, 0, side, side), 96, camera, paper_target_pinhole(96))
+    assert plan.pre_side == pre_side
     out = plan.rgb(frame).astype(float)
     expected = cv2.resize(frame, (96, 96), interpolation=cv2.INTER_AREA).astype(float)
     assert np.abs(out - expected)[2:-2, 2:-2].mean() < 1.0
