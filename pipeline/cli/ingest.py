@@ -101,6 +101,8 @@ def ingest(
         nonlocal bar
         # The total is the sources' own frame counts (headers, file counts): an ETA, not a promise.
         done["todo"] = clips
+        if clips == 0:  # every clip complete or stale: nothing to count
+            return
         bar = tqdm(unit="frame", desc="ingest", dynamic_ncols=True, total=frames)
         bar.set_postfix_str(f"0/{clips} clips")
 
@@ -151,12 +153,12 @@ def failure_line(summary) -> str:
     advice = []
     if summary.count("failed"):
         advice.append("rerun the same command to retry the failed clips (complete clips are kept)")
-    if summary.count("stale"):
-        advice.append("pass --overwrite to re-ingest the stale ones")
     first = bad[0]
     if len(bad) == 1:
         head = f"clip {first.clip_id} {first.status}: {first.message}"
     else:
         counts = " and ".join(f"{summary.count(s)} {s}" for s in ("failed", "stale") if summary.count(s))
         head = f"{counts} of {len(summary.results)} clips (first, {first.clip_id}: {first.message})"
-    return f"{head}; {'; '.join(advice)}"
+    if summary.count("stale") and "--overwrite" not in head:  # a stale clip's message says it already
+        advice.append("pass --overwrite to re-ingest the stale ones")
+    return "; ".join([head, *advice])

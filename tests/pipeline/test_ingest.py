@@ -128,6 +128,9 @@ def test_rerun_skips_complete_clips_and_a_changed_option_needs_overwrite(raw, tm
     changed = ingest(*args[:-4], "--size", 40, "--workers", 1)
     assert changed.exit_code == 1 and "4 stale" in changed.stdout
     assert "size: 32 -> 40" in changed.stderr and "--overwrite" in changed.stderr
+    error = [line for line in changed.stderr.splitlines() if line.startswith("error:")]
+    assert len(error) == 1 and error[0].count("--overwrite") == 1, error
+    assert "ingest:" not in changed.stderr  # nothing to ingest: no progress bar
     assert store_contents(out) == before  # nothing rewritten without --overwrite
     video = next(iter(_hk_videos(tmp_path).values()))
     os.utime(video, None)  # touched, not changed: the hash says it is the same
