@@ -139,7 +139,7 @@ def pool_startup(workers: int) -> tuple[float, float]:
     start, cpu = time.perf_counter(), _cpu_seconds()
     ctx = ingest._context()
     with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=ingest._worker_init,
-                                initargs=(ctx.Queue(),)) as pool:
+                                initargs=(ctx.Queue(), ctx.Event())) as pool:
         list(pool.map(ingest.decoder_threads, range(1, workers + 1)))
     return time.perf_counter() - start, _cpu_seconds() - cpu
 

@@ -547,13 +547,26 @@ def check_up_to_date(store: Store, source: ClipSource, options: IngestOptions) -
 
 # ------------------------------------------------------------------------------ workers
 _progress_queue = None
+_stop_event = None
+#: After Ctrl-C, how long the parent waits for its workers to drop their clips before it kills
+#: them (they stop at their next frame; a kill leaves an unfinished group, replaced on rerun).
+STOP_GRACE_SECONDS = 10.0
 
 
-def _worker_init(progress_queue) -> None:
+def _worker_init(progress_queue, stop_event) -> None:
     """Per worker process: one thread for OpenCV (and torch if loaded), so workers do not
-    multiply threads; the queue carries frame counts back for the progress bar."""
-    global _progress_queue
+    multiply threads; the queue carries frame counts back for the progress bar.
+
+    Ctrl-C is the parent's alone: a terminal sends SIGINT to every process of the group, and a
+    worker acting on it by itself would drop its clip only to take the next queued one (the
+    parent then waited for those), or, caught between clips, die with a traceback. The worker
+    ignores SIGINT and stops when the parent sets `stop_event`."""
+    global _progress_queue, _stop_event
     _progress_queue = progress_queue
+    _stop_event = stop_event
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent()
     import cv2
 
@@ -590,7 +603,10 @@ def _worker_job(store_path: str, source: ClipSource, options: IngestOptions, thr
         if _progress_queue is not None:
             _progress_queue.put(n)
 
-    with deferred_interrupt():  # a terminal's Ctrl-C reaches the workers too
+    stop_when = _stop_event.is_set if _stop_event is not None else None
+    if stop_when is not None and stop_when():  # queued before the run was interrupted
+        return ClipResult(source.clip_id, "failed", 0, "not started: the run was interrupted")
+    with deferred_interrupt(stop_when):  # checked between frames, as Ctrl-C is in one process
         store = _worker_stores.get(store_path)
         if store is None:
             try:
@@ -744,9 +760,10 @@ def _run_here(todo, store: Store, options, threads, overlap, record, on_frames) 
 def _run_pool(todo, store_path, options, workers, threads, overlap, record, on_frames) -> None:
     ctx = _context()
     stop = current_interrupt()
-    progress_queue = ctx.Queue()
+    progress_queue, stop_event = ctx.Queue(), ctx.Event()
     pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
-                                  initargs=(progress_queue,))
+                                  initargs=(progress_queue, stop_event))
+    pending: dict = {}
 
     def drain() -> None:
         while True:
@@ -771,9 +788,33 @@ def _run_pool(todo, store_path, options, workers, threads, overlap, record, on_f
                     record(ClipResult(source.clip_id, "failed", 0, f"worker died ({type(exc).__name__}: {exc})"))
         drain()
     except BaseException:
-        pool.shutdown(wait=False, cancel_futures=True)
+        _stop_workers(pool, pending, stop_event)
         raise
     pool.shutdown(wait=True)
+
+
+def _stop_workers(pool: cf.ProcessPoolExecutor, pending: dict, stop_event) -> None:
+    """Stop a pool at once (Ctrl-C, an error): clips not started are dropped, and the workers
+    leave the clips they are writing unfinished at their next frame. Waits for that up to
+    STOP_GRACE_SECONDS, or until a second Ctrl-C, then kills the workers still running."""
+    stop_event.set()
+    # Private, but the pool offers no other way to reach its processes (and forgets them on
+    # shutdown); a kill leaves the clip's group unfinished, which the next run replaces.
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    # Cancelled here rather than by shutdown(cancel_futures=True), which leaves it to the pool's
+    # thread, later: a future it cancels after `running` is taken would never count as done
+    # for cf.wait (nothing notifies a cancelled future the pool drops).
+    running = [future for future in pending if not future.cancel()]
+    pool.shutdown(wait=False)
+    done = False
+    try:
+        done = not cf.wait(running, timeout=STOP_GRACE_SECONDS).not_done
+    except KeyboardInterrupt:  # the second Ctrl-C: the user will not wait
+        pass
+    if not done:
+        for process in processes:
+            if process.is_alive():
+                process.kill()
 
 
 def iter_results_table(summary: IngestSummary) -> Iterator[str]:

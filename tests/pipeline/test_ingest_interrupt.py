@@ -8,10 +8,12 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import pytest
 
+from prism.datasets.hyperkvasir import HyperKvasirClip
 from prism.datasets.registry import enumerate_dataset
 from prism.pipeline.ingest import IngestOptions, run_ingest
 from prism.pipeline.store import Store
@@ -249,3 +251,79 @@ def test_a_clip_that_fails_while_opened_ahead_fails_alone_in_its_turn(raw_and_re
     assert "cannot open as a video (test)" in summary.results[1].message
     assert Store(out).clip_ids() == [sources[0].clip_id, sources[2].clip_id]
     assert store_contents(out) == {k: reference[k] for k in Store(out).clip_ids()}
+
+
+@dataclass(frozen=True)
+class _SlowClip(HyperKvasirClip):
+    """A Hyper-Kvasir clip whose frames come one every `delay_s` seconds: a long video in a short
+    file (a module-level dataclass, so that worker processes can unpickle it)."""
+
+    delay_s: float = 0.05
+    #: The frame before which the clip stalls for a minute (a worker that cannot stop), or -1.
+    stall_at: int = -1
+
+    def frames(self, threads: int = 0):
+        for k, frame in enumerate(super().frames(threads=threads)):
+            time.sleep(60.0 if k == self.stall_at else self.delay_s)
+            yield frame
+
+
+def _slow(sources, **kwargs) -> list[_SlowClip]:
+    return [_SlowClip(**{f.name: getattr(s, f.name) for f in fields(s)}, **kwargs) for s in sources]
+
+
+def _interrupt_when_writing(out: Path, groups: int = 2) -> None:
+    """Ctrl-C to this process (on a thread) once `groups` clip groups exist: both workers write."""
+    import threading
+
+    def run() -> None:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and _groups(out) < groups:
+            time.sleep(0.01)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    threading.Thread(target=run, daemon=True).start()
+
+
+def _wait_for_no_children(timeout: float = 30.0) -> bool:
+    import multiprocessing
+
+    deadline = time.monotonic() + timeout
+    while multiprocessing.active_children() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return not multiprocessing.active_children()
+
+
+def test_ctrl_c_stops_every_worker_at_once_and_starts_no_queued_clip(raw_and_reference, tmp_path):
+    # With workers, Ctrl-C in the parent must stop the clips the workers are writing at their
+    # next frame, and no clip queued for a worker may start: a worker used to finish its clip
+    # and then take the queued ones, while the parent waited for them.
+    raw, reference = raw_and_reference
+    out = tmp_path / "s.zarr"  # each clip takes FRAMES x 50 ms = 2 s
+    _interrupt_when_writing(out)
+    with pytest.raises(KeyboardInterrupt):
+        run_ingest(_slow(_sorted_sources(raw)), out, IngestOptions(size=SIZE), workers=2)
+    assert _wait_for_no_children()
+    store = Store(out)
+    assert store.clip_ids() == []  # nothing ran to its end
+    assert len(store.all_clip_ids()) <= 2  # the two clips being written, left unfinished
+    summary = run_ingest(_sorted_sources(raw), out, IngestOptions(size=SIZE))
+    assert summary.ok and store_contents(out) == reference
+
+
+def test_ctrl_c_kills_a_worker_that_does_not_stop_within_the_grace_period(raw_and_reference, tmp_path,
+                                                                         monkeypatch):
+    import prism.pipeline.ingest as ingest_module
+
+    monkeypatch.setattr(ingest_module, "STOP_GRACE_SECONDS", 1.0)
+    raw, reference = raw_and_reference
+    out = tmp_path / "s.zarr"
+    _interrupt_when_writing(out)
+    start = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):  # each worker stalls a minute inside its clip's third frame
+        run_ingest(_slow(_sorted_sources(raw), stall_at=3), out, IngestOptions(size=SIZE), workers=2)
+    assert time.monotonic() - start < 40
+    assert _wait_for_no_children(timeout=5)  # killed, not waited for
+    assert Store(out).clip_ids() == []
+    summary = run_ingest(_sorted_sources(raw), out, IngestOptions(size=SIZE))
+    assert summary.ok and store_contents(out) == reference

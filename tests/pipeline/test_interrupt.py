@@ -58,3 +58,31 @@ def test_off_the_main_thread_or_under_another_handler_nothing_changes():
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
         signal.raise_signal(signal.SIGINT)
         stop.check()
+
+
+def test_stop_when_fires_the_check_even_where_sigint_is_ignored():
+    # An ingest worker ignores SIGINT (Ctrl-C is its parent's) and stops when told to.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    told = threading.Event()
+    with deferred_interrupt(told.is_set) as stop:
+        assert current() is stop and signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        signal.raise_signal(signal.SIGINT)  # ignored: no request
+        stop.check()
+        told.set()
+        with pytest.raises(KeyboardInterrupt):
+            stop.check()
+    assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    current().check()  # the block is over: never fires
+
+
+def test_stop_when_off_the_main_thread_changes_nothing():
+    seen = {}
+
+    def job():
+        with deferred_interrupt(lambda: True) as stop:
+            seen["current"] = current() is stop
+
+    thread = threading.Thread(target=job)
+    thread.start()
+    thread.join()
+    assert seen == {"current": False}
