@@ -132,15 +132,11 @@ def transcode_h264(source_root: Path, target_root: Path, crf: int = 18) -> list[
 def pool_startup(workers: int) -> tuple[float, float]:
     """(wall seconds, CPU seconds) of starting `workers` ingest worker processes as `run_ingest`
     does (spawn, the worker initialiser, importing ingest) and stopping them, with no clip."""
-    import concurrent.futures as cf
-
-    from prism.pipeline import ingest
+    from prism.pipeline import ingest, worker_pool
 
     start, cpu = time.perf_counter(), _cpu_seconds()
-    ctx = ingest._context()
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=ingest._worker_init,
-                                initargs=(ctx.Queue(), ctx.Event())) as pool:
-        list(pool.map(ingest.decoder_threads, range(1, workers + 1)))
+    worker_pool.run_in_pool(ingest.decoder_threads, [(k,) for k in range(1, workers + 1)], workers,
+                            on_done=lambda args, future: future.result(), initializer=ingest._worker_init)
     return time.perf_counter() - start, _cpu_seconds() - cpu
 
 

@@ -17,20 +17,17 @@ Guarantees:
   same content options; a changed source or option is reported as stale and rewritten only
   with `overwrite`.
 - isolated: a corrupt or truncated source fails its own clip with a message; the others go on.
-- parallel: `workers` processes (spawn, never fork: the parent has touched the store and
-  OpenCV), one clip each, each writing only its own clip group; `shard` (K, N)
-  splits the sorted clip list so jobs on many machines can fill one store.
+- parallel: `workers` processes (`prism.pipeline.worker_pool`: spawned, dying with the
+  parent, stopped by the parent's Ctrl-C), one clip each, each writing only its own clip
+  group; `shard` (K, N) splits the sorted clip list so jobs on many machines can fill one store.
 """
 
 from __future__ import annotations
 
 import array
-import concurrent.futures as cf
 import logging
 import math
-import multiprocessing
 import os
-import queue
 import sys
 import time
 from contextlib import closing, contextmanager
@@ -51,6 +48,7 @@ from prism.pipeline.shards import select_shard
 from prism.pipeline.store import COMPLETE, Store
 from prism.pipeline.valid_mask import ValidMaskAccumulator
 from prism.pipeline.version import __version__
+from prism.pipeline.worker_pool import report_progress, run_in_pool
 
 log = logging.getLogger(__name__)
 
@@ -546,51 +544,14 @@ def check_up_to_date(store: Store, source: ClipSource, options: IngestOptions) -
 
 
 # ------------------------------------------------------------------------------ workers
-_progress_queue = None
-_stop_event = None
-#: After Ctrl-C, how long the parent waits for its workers to drop their clips before it kills
-#: them (they stop at their next frame; a kill leaves an unfinished group, replaced on rerun).
-STOP_GRACE_SECONDS = 10.0
-
-
-def _worker_init(progress_queue, stop_event) -> None:
-    """Per worker process: one thread for OpenCV (and torch if loaded), so workers do not
-    multiply threads; the queue carries frame counts back for the progress bar.
-
-    Ctrl-C is the parent's alone: a terminal sends SIGINT to every process of the group, and a
-    worker acting on it by itself would drop its clip only to take the next queued one (the
-    parent then waited for those), or, caught between clips, die with a traceback. The worker
-    ignores SIGINT and stops when the parent sets `stop_event`."""
-    global _progress_queue, _stop_event
-    _progress_queue = progress_queue
-    _stop_event = stop_event
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _die_with_parent()
+def _worker_init() -> None:
+    """Per worker process (`prism.pipeline.worker_pool`): one thread for OpenCV (and torch if
+    loaded), so workers do not multiply threads."""
     import cv2
 
     cv2.setNumThreads(1)
     if "torch" in sys.modules:
         sys.modules["torch"].set_num_threads(1)
-
-
-def _die_with_parent() -> None:
-    """Linux: a worker gets SIGKILL when its parent dies, so that killing ingest (kill -9 of the
-    main process) never leaves orphans writing clip groups that a rerun is rewriting."""
-    if not sys.platform.startswith("linux"):
-        return
-    try:
-        import ctypes
-        import signal
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        pr_set_pdeathsig = 1
-        libc.prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
-        if os.getppid() == 1:  # the parent died before prctl took effect
-            os._exit(1)
-    except (OSError, AttributeError):
-        log.debug("could not tie the worker's life to its parent", exc_info=True)
 
 
 #: A worker's open store, by path: opening one reads its metadata, and a worker takes many clips.
@@ -599,28 +560,13 @@ _worker_stores: dict[str, Store] = {}
 
 def _worker_job(store_path: str, source: ClipSource, options: IngestOptions, threads: int,
                 overlap: bool) -> ClipResult:
-    def report(n: int) -> None:
-        if _progress_queue is not None:
-            _progress_queue.put(n)
-
-    stop_when = _stop_event.is_set if _stop_event is not None else None
-    if stop_when is not None and stop_when():  # queued before the run was interrupted
-        return ClipResult(source.clip_id, "failed", 0, "not started: the run was interrupted")
-    with deferred_interrupt(stop_when):  # checked between frames, as Ctrl-C is in one process
-        store = _worker_stores.get(store_path)
-        if store is None:
-            try:
-                store = _worker_stores[store_path] = Store(store_path, "a")
-            except PrismError:  # reported as this clip's failure, as ingest_clip would
-                store = store_path
-        return ingest_clip(store, source, options, threads=threads, overlap=overlap, progress=report)
-
-
-def _context():
-    # spawn, not fork (the parent has touched the store, OpenCV and PyAV, none fork-safe), and
-    # not forkserver: its server keeps orphaned workers alive after the parent is killed,
-    # whereas a spawned worker is the parent's own child and dies with it (`_die_with_parent`).
-    return multiprocessing.get_context("spawn")
+    store = _worker_stores.get(store_path)
+    if store is None:
+        try:
+            store = _worker_stores[store_path] = Store(store_path, "a")
+        except PrismError:  # reported as this clip's failure, as ingest_clip would
+            store = store_path
+    return ingest_clip(store, source, options, threads=threads, overlap=overlap, progress=report_progress)
 
 
 @contextmanager
@@ -758,63 +704,15 @@ def _run_here(todo, store: Store, options, threads, overlap, record, on_frames) 
 
 
 def _run_pool(todo, store_path, options, workers, threads, overlap, record, on_frames) -> None:
-    ctx = _context()
-    stop = current_interrupt()
-    progress_queue, stop_event = ctx.Queue(), ctx.Event()
-    pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init,
-                                  initargs=(progress_queue, stop_event))
-    pending: dict = {}
+    def done(args: tuple, future) -> None:
+        source = args[1]
+        try:
+            record(future.result())
+        except Exception as exc:  # the worker process itself died (killed, out of memory)
+            record(ClipResult(source.clip_id, "failed", 0, f"worker died ({type(exc).__name__}: {exc})"))
 
-    def drain() -> None:
-        while True:
-            try:
-                n = progress_queue.get_nowait()
-            except queue.Empty:
-                return
-            if on_frames is not None:
-                on_frames(n)
-
-    try:
-        pending = {pool.submit(_worker_job, store_path, s, options, threads, overlap): s for s in todo}
-        while pending:
-            done, _ = cf.wait(pending, timeout=0.2, return_when=cf.FIRST_COMPLETED)
-            drain()
-            stop.check()
-            for future in done:
-                source = pending.pop(future)
-                try:
-                    record(future.result())
-                except Exception as exc:  # the worker process itself died (killed, out of memory)
-                    record(ClipResult(source.clip_id, "failed", 0, f"worker died ({type(exc).__name__}: {exc})"))
-        drain()
-    except BaseException:
-        _stop_workers(pool, pending, stop_event)
-        raise
-    pool.shutdown(wait=True)
-
-
-def _stop_workers(pool: cf.ProcessPoolExecutor, pending: dict, stop_event) -> None:
-    """Stop a pool at once (Ctrl-C, an error): clips not started are dropped, and the workers
-    leave the clips they are writing unfinished at their next frame. Waits for that up to
-    STOP_GRACE_SECONDS, or until a second Ctrl-C, then kills the workers still running."""
-    stop_event.set()
-    # Private, but the pool offers no other way to reach its processes (and forgets them on
-    # shutdown); a kill leaves the clip's group unfinished, which the next run replaces.
-    processes = list((getattr(pool, "_processes", None) or {}).values())
-    # Cancelled here rather than by shutdown(cancel_futures=True), which leaves it to the pool's
-    # thread, later: a future it cancels after `running` is taken would never count as done
-    # for cf.wait (nothing notifies a cancelled future the pool drops).
-    running = [future for future in pending if not future.cancel()]
-    pool.shutdown(wait=False)
-    done = False
-    try:
-        done = not cf.wait(running, timeout=STOP_GRACE_SECONDS).not_done
-    except KeyboardInterrupt:  # the second Ctrl-C: the user will not wait
-        pass
-    if not done:
-        for process in processes:
-            if process.is_alive():
-                process.kill()
+    run_in_pool(_worker_job, [(store_path, s, options, threads, overlap) for s in todo], workers,
+                on_done=done, on_progress=on_frames, initializer=_worker_init)
 
 
 def iter_results_table(summary: IngestSummary) -> Iterator[str]:

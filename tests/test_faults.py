@@ -72,8 +72,31 @@ def _maps_of(path: Path) -> dict[str, dict[str, np.ndarray]]:
     return {c: {m: store.clip(c).read(m) for m in ("edge", "lum")} for c in store.clip_ids()}
 
 
-def test_kill_9_during_maps_then_rerun_gives_the_maps_of_an_uninterrupted_run(tmp_path: Path):
+def _children(pid: int) -> list[int]:
+    """The child processes of `pid` (Linux /proc; [] where it cannot say)."""
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+def _spawned_workers(pids: list[int]) -> list[int]:
+    """Those of `pids` still alive that are multiprocessing workers (not its resource tracker)."""
+    alive = []
+    for pid in pids:
+        try:
+            if b"multiprocessing.spawn" in Path(f"/proc/{pid}/cmdline").read_bytes():
+                alive.append(pid)
+        except OSError:  # gone
+            pass
+    return alive
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_kill_9_during_maps_then_rerun_gives_the_maps_of_an_uninterrupted_run(tmp_path: Path, workers: int):
     # 3 clips x 48 frames of 96x96: about a second of classical maps, time to be killed twice.
+    # With workers, none may outlive its parent: an orphan would go on writing a clip's maps
+    # while the rerun rewrites them.
     clean = tmp_path / "clean.zarr"
     make_sampling_store(clean, {"a": 48, "b": 48, "c": 48}, maps=(), size=(96, 96))
     reference = tmp_path / "reference.zarr"
@@ -84,9 +107,21 @@ def test_kill_9_during_maps_then_rerun_gives_the_maps_of_an_uninterrupted_run(tm
     store = tmp_path / "s.zarr"
     shutil.copytree(clean, store)
     interrupted = 0
+    workers_seen: list[int] = []
     for clip in ("a", "b"):  # killed as clip a's maps start, then as clip b's do
-        proc = _start(PRISM_DATA, "maps", "--store", str(store))
-        if _kill_when(proc, lambda: (store / "clips" / clip / "edge" / "zarr.json").is_file()):
+        proc = _start(PRISM_DATA, "maps", "--store", str(store), "--workers", str(workers))
+
+        def ready() -> bool:
+            if not (store / "clips" / clip / "edge" / "zarr.json").is_file():
+                return False
+            workers_seen.extend(_children(proc.pid))
+            return True
+
+        if _kill_when(proc, ready):
+            deadline = time.monotonic() + 10
+            while _spawned_workers(workers_seen) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            assert not _spawned_workers(workers_seen), "a maps worker outlived its killed parent"
             after = Store(store)
             done = [c for c in after.clip_ids() if after.clip(c).has("edge") and after.clip(c).has("lum")]
             interrupted += len(done) < 3

@@ -9,9 +9,8 @@ maps made by another one (they need `--overwrite`).
 from __future__ import annotations
 
 import logging
-from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor, as_completed
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -25,7 +24,9 @@ from prism.pipeline.maps.extractors import (
     file_sha256,
     parse_spec,
 )
+from prism.pipeline.interrupt import current as current_interrupt, deferred_interrupt
 from prism.pipeline.store import Store
+from prism.pipeline.worker_pool import report_progress, run_in_pool
 
 log = logging.getLogger(__name__)
 
@@ -206,7 +207,9 @@ def maps_for_clip(
     with executor as io:
         previous: list[Future] = []
         next_block = io.submit(read, starts[0]) if starts else None
+        stop = current_interrupt()  # in a worker, the parent's Ctrl-C (elsewhere never fires)
         for k in range(len(starts)):
+            stop.check()
             frames = next_block.result()
             if k + 1 < len(starts):
                 next_block = io.submit(read, starts[k + 1])
@@ -236,23 +239,36 @@ def _write_failure(store: Store, exc: OSError) -> str:
     return f"{store.path}: cannot write the maps ({exc.strerror or exc}{where})"
 
 
-def _worker(store_path: str, clip_ids: list[str], request: MapsRequest) -> list[ClipMapsResult]:
+#: A worker's store and extractors, built once by `_worker_init` (learned ones load weights).
+_worker_state: tuple[Store, list[Extractor], MapsRequest] | None = None
+
+
+def _worker_init(store_path: str, request: MapsRequest) -> None:
+    """Per worker process (`prism.pipeline.worker_pool`): one thread for OpenCV and torch, the
+    store opened and the extractors built once for all the clips it takes."""
+    global _worker_state
     import cv2
     import torch
 
     cv2.setNumThreads(1)
     torch.set_num_threads(1)
-    store = Store(store_path, mode="a")
-    extractors = build_extractors(request)
-    results = []
-    for clip_id in clip_ids:
-        try:
-            results.append(maps_for_clip(store, clip_id, extractors, request.batch_size, request.overwrite))
-        except PrismError as exc:
-            results.append(ClipMapsResult(clip_id, error=str(exc)))
-        except OSError as exc:  # a full disk, a read-only store: this clip's maps stay invisible
-            results.append(ClipMapsResult(clip_id, error=_write_failure(store, exc)))
-    return results
+    _worker_state = (Store(store_path, mode="a"), build_extractors(request), request)
+
+
+def _worker_clip(clip_id: str) -> ClipMapsResult:
+    store, extractors, request = _worker_state
+    return _clip_maps(store, clip_id, extractors, request, report_progress)
+
+
+def _clip_maps(store: Store, clip_id: str, extractors: Sequence[Extractor], request: MapsRequest,
+               on_frames: Callable[[int], None] | None) -> ClipMapsResult:
+    """One clip's maps; a problem of this clip's input or of the disk is its result's error."""
+    try:
+        return maps_for_clip(store, clip_id, extractors, request.batch_size, request.overwrite, on_frames)
+    except PrismError as exc:
+        return ClipMapsResult(clip_id, error=str(exc))
+    except OSError as exc:  # a full disk, a read-only store: this clip's maps stay invisible
+        return ClipMapsResult(clip_id, error=_write_failure(store, exc))
 
 
 def run_maps(
@@ -272,23 +288,20 @@ def run_maps(
     store = Store(store_path, mode="a")
     if extractors is None:
         extractors = build_extractors(request)  # fail fast on a bad spec or weights file
-    if workers <= 1:
-        results = []
-        for clip_id in clip_ids:
-            try:
-                results.append(maps_for_clip(store, clip_id, extractors, request.batch_size, request.overwrite, on_frames))
-            except PrismError as exc:
-                results.append(ClipMapsResult(clip_id, error=str(exc)))
-            except OSError as exc:  # a full disk, a read-only store: this clip's maps stay invisible
-                results.append(ClipMapsResult(clip_id, error=_write_failure(store, exc)))
-        return results
-    chunks = [list(clip_ids[i::workers]) for i in range(workers)]
+    if workers <= 1 or len(clip_ids) <= 1:
+        return [_clip_maps(store, clip_id, extractors, request, on_frames) for clip_id in clip_ids]
     results: list[ClipMapsResult] = []
-    with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-        futures = [pool.submit(_worker, str(store_path), chunk, request) for chunk in chunks if chunk]
-        for future in as_completed(futures):
-            for res in future.result():
-                results.append(res)
-                if on_frames is not None and res.error is None:
-                    on_frames(store.clip(res.clip_id).n_frames)
+
+    def done(args: tuple, future) -> None:
+        try:
+            results.append(future.result())
+        except Exception as exc:  # the worker process itself died (killed, out of memory)
+            results.append(ClipMapsResult(args[0], error=f"worker died ({type(exc).__name__}: {exc})"))
+
+    # One job per clip (not a fixed share of the clips per worker): progress arrives frame by
+    # frame, and a worker that drew short clips takes more.
+    with deferred_interrupt():
+        run_in_pool(_worker_clip, [(clip_id,) for clip_id in clip_ids], min(workers, len(clip_ids)),
+                    on_done=done, on_progress=on_frames, initializer=_worker_init,
+                    initargs=(str(store_path), request))
     return sorted(results, key=lambda r: r.clip_id)

@@ -313,9 +313,9 @@ def test_ctrl_c_stops_every_worker_at_once_and_starts_no_queued_clip(raw_and_ref
 
 def test_ctrl_c_kills_a_worker_that_does_not_stop_within_the_grace_period(raw_and_reference, tmp_path,
                                                                          monkeypatch):
-    import prism.pipeline.ingest as ingest_module
+    from prism.pipeline import worker_pool
 
-    monkeypatch.setattr(ingest_module, "STOP_GRACE_SECONDS", 1.0)
+    monkeypatch.setattr(worker_pool, "STOP_GRACE_SECONDS", 1.0)
     raw, reference = raw_and_reference
     out = tmp_path / "s.zarr"
     _interrupt_when_writing(out)

@@ -179,3 +179,50 @@ def test_an_extractor_failing_mid_clip_leaves_no_visible_map(tmp_path: Path, dev
     with pytest.raises(PrismError, match="frame 40"):
         maps_for_clip(Store(path, mode="a"), "clip0", [broken], 4, False)
     assert not Store(path).clip("clip0").has("edge")
+
+
+def test_ctrl_c_stops_the_workers_at_their_next_block_and_no_map_looks_complete(tmp_path: Path):
+    # 3 clips x 96 frames of 288x288: seconds of classical maps per clip; Ctrl-C (to this
+    # process) as the first map array appears. Workers stop within a block of frames, start no
+    # queued clip, and leave no map that says complete.
+    import multiprocessing
+    import os
+    import signal
+    import threading
+    import time
+
+    path = tmp_path / "s.zarr"
+    store = Store(path, mode="a")
+    rng = np.random.default_rng(3)
+    for c in range(3):
+        writer = store.begin_clip(f"clip{c}", {"K": np.eye(3), "source_hash": str(c)})
+        rgb = writer.frame_array("rgb", (288, 288, 3), np.uint8)
+        base = rng.integers(0, 256, (288, 288, 3), dtype=np.uint8)
+        for i in range(96):
+            rgb.append(np.roll(base, i, axis=1))
+        writer.finish()
+
+    def interrupt_when_a_map_begins() -> None:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and not any((path / "clips").glob("*/edge/zarr.json")):
+            time.sleep(0.01)
+        os.kill(os.getpid(), signal.SIGINT)
+
+    threading.Thread(target=interrupt_when_a_map_begins, daemon=True).start()
+    frames = []
+    with pytest.raises(KeyboardInterrupt):
+        run_maps(path, MapsRequest(), Store(path).clip_ids(), workers=2, on_frames=frames.append)
+    deadline = time.monotonic() + 30
+    while multiprocessing.active_children() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not multiprocessing.active_children()
+    after = Store(path)
+    assert not [c for c in after.clip_ids() if after.clip(c).has("edge") or after.clip(c).has("lum")]
+    assert sum(frames) < 3 * 96
+
+
+def test_with_workers_progress_arrives_per_batch_not_per_clip(tmp_path: Path):
+    path = _store(tmp_path, n_clips=2, n_frames=20)
+    counts: list[int] = []
+    run_maps(path, MapsRequest(batch_size=4), Store(path).clip_ids(), workers=2, on_frames=counts.append)
+    assert counts == [4] * 10  # 2 clips x 20 frames, in batches of 4 (was one count per worker's share)

@@ -1,0 +1,54 @@
+"""The worker pool of ingest and maps: every job's result or error reaches on_done once, progress
+comes back while jobs run, and a worker that dies fails its jobs, not the caller."""
+
+from __future__ import annotations
+
+import os
+
+from prism.pipeline.worker_pool import report_progress, run_in_pool
+
+
+def _square_reporting(x: int) -> int:
+    report_progress(x)
+    return x * x
+
+
+def _fail_or_die(x: int) -> int:
+    if x == 1:
+        raise ValueError("bad input 1")
+    if x == 2:
+        os._exit(3)  # the worker process dies (as when killed, or out of memory)
+    return x
+
+
+def test_every_job_reaches_on_done_once_with_its_result_and_progress_comes_back():
+    done, progress = {}, []
+    run_in_pool(_square_reporting, [(x,) for x in range(6)], 2,
+                on_done=lambda args, future: done.setdefault(args[0], future.result()),
+                on_progress=progress.append)
+    assert done == {x: x * x for x in range(6)}
+    assert sorted(progress) == list(range(6))
+
+
+def test_a_job_error_and_a_dead_worker_fail_their_jobs_not_the_caller():
+    outcomes = {}
+
+    def on_done(args, future):
+        try:
+            outcomes[args[0]] = future.result()
+        except Exception as exc:
+            outcomes[args[0]] = type(exc).__name__
+
+    run_in_pool(_fail_or_die, [(0,), (1,), (2,)], 1, on_done=on_done)
+    assert outcomes[1] == "ValueError" and outcomes[2] == "BrokenProcessPool"
+    assert set(outcomes) == {0, 1, 2}  # job 0 ran before the worker died, or broke with the pool
+    assert outcomes[0] in (0, "BrokenProcessPool")
+
+
+def test_a_job_that_cannot_be_sent_to_a_worker_fails_alone():
+    outcomes = []
+    run_in_pool(_square_reporting, [(lambda: 0,), (3,)], 1,
+                on_done=lambda args, future: outcomes.append(future.exception() or future.result()))
+    assert len(outcomes) == 2 and 9 in outcomes
+    error = next(o for o in outcomes if o != 9)
+    assert isinstance(error, Exception) and "pickle" in str(error).lower(), error
