@@ -182,6 +182,8 @@ def maps_for_clip(
             )
         todo.append(extractor)
     if not todo:
+        if on_frames is not None:  # done already: its frames count towards the bar's total
+            on_frames(clip.n_frames)
         return result
     height, width = clip.array("rgb").shape[1:3]
     valid = clip.read("valid") if clip.has("valid") else np.ones((height, width), np.uint8)

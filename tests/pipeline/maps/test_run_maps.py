@@ -226,3 +226,6 @@ def test_with_workers_progress_arrives_per_batch_not_per_clip(tmp_path: Path):
     counts: list[int] = []
     run_maps(path, MapsRequest(batch_size=4), Store(path).clip_ids(), workers=2, on_frames=counts.append)
     assert counts == [4] * 10  # 2 clips x 20 frames, in batches of 4 (was one count per worker's share)
+    again: list[int] = []
+    run_maps(path, MapsRequest(batch_size=4), Store(path).clip_ids(), workers=2, on_frames=again.append)
+    assert again == [20, 20]  # maps already made: each clip's frames at once, the bar still ends full
