@@ -13,7 +13,8 @@ arrays. What such a pool must guarantee, and how:
   the parent, on Ctrl-C, sets a shared event that each job checks where it can stop cleanly
   (`prism.pipeline.interrupt.current().check()`, between frames), cancels the jobs not
   started, waits up to STOP_GRACE_SECONDS and kills the workers still running;
-- progress (frame counts) comes back on a queue, as the jobs run, for the parent's bar.
+- progress (frame counts) comes back on a queue, as the jobs run, for the parent's bar; all of
+  a job's counts have arrived when its result has.
 """
 
 from __future__ import annotations
@@ -22,7 +23,6 @@ import concurrent.futures as cf
 import logging
 import multiprocessing
 import os
-import queue
 import signal
 import sys
 from typing import Any, Callable, Sequence
@@ -102,16 +102,16 @@ def run_in_pool(fn: Callable[..., Any], jobs: Sequence[tuple], workers: int, *,
     """
     ctx = multiprocessing.get_context("spawn")
     stop = current_interrupt()
-    progress_queue, stop_event = ctx.Queue(), ctx.Event()
+    # A SimpleQueue writes each count to the pipe before `put` returns (a Queue hands it to a
+    # feeder thread), so a job's counts are all readable once its result is: the last ones of
+    # a run are not lost to the final drain.
+    progress_queue, stop_event = ctx.SimpleQueue(), ctx.Event()
     pool = cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init,
                                   initargs=(progress_queue, stop_event, initializer, initargs))
 
     def drain() -> None:
-        while True:
-            try:
-                n = progress_queue.get_nowait()
-            except queue.Empty:
-                return
+        while not progress_queue.empty():
+            n = progress_queue.get()
             if on_progress is not None:
                 on_progress(n)
 

@@ -52,3 +52,18 @@ def test_a_job_that_cannot_be_sent_to_a_worker_fails_alone():
     assert len(outcomes) == 2 and 9 in outcomes
     error = next(o for o in outcomes if o != 9)
     assert isinstance(error, Exception) and "pickle" in str(error).lower(), error
+
+
+def _report_then_return(x: int) -> int:
+    report_progress(1)
+    return x
+
+
+def test_every_count_a_job_reports_arrives_by_the_time_the_run_returns():
+    # The last jobs' counts used to be lost now and then (sent through a feeder thread, they
+    # could arrive after the job's result and the pool's final look at the queue).
+    for _ in range(3):
+        progress = []
+        run_in_pool(_report_then_return, [(x,) for x in range(40)], 2,
+                    on_done=lambda args, future: future.result(), on_progress=progress.append)
+        assert len(progress) == 40
