@@ -444,9 +444,11 @@ def test_the_progress_total_is_the_frames_ingest_then_stores(raw, tmp_path, data
     assert starts == [(0, 0)]  # everything skipped: nothing to do
 
 
-def test_the_cli_progress_bar_counts_towards_the_total(raw, tmp_path):
+@pytest.mark.parametrize("workers", [1, 2])
+def test_the_cli_progress_bar_counts_towards_the_total(raw, tmp_path, workers):
+    # With workers the counts come from other processes: the last ones must arrive too.
     result = ingest("hyperkvasir", "--root", raw / "hk", "--out", tmp_path / "s.zarr", "--size", SIZE,
-                    "--workers", 1)
+                    "--workers", workers)
     assert result.exit_code == 0, result.stderr
     assert "32/32" in result.stderr and "4/4 clips" in result.stderr  # 4 clips x 8 frames
     # Made once the total is known: no line without one ("0frame [00:00, ?frame/s]") first.
