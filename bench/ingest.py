@@ -131,12 +131,12 @@ def transcode_h264(source_root: Path, target_root: Path, crf: int = 18) -> list[
 
 def pool_startup(workers: int) -> tuple[float, float]:
     """(wall seconds, CPU seconds) of starting `workers` ingest worker processes as `run_ingest`
-    does (spawn, the worker initialiser, importing ingest) and stopping them, with no clip."""
+    does (the pool's spawn and worker set-up, importing ingest) and stopping them, with no clip."""
     from prism.pipeline import ingest, worker_pool
 
     start, cpu = time.perf_counter(), _cpu_seconds()
     worker_pool.run_in_pool(ingest.decoder_threads, [(k,) for k in range(1, workers + 1)], workers,
-                            on_done=lambda args, future: future.result(), initializer=ingest._worker_init)
+                            on_done=lambda args, future: future.result())
     return time.perf_counter() - start, _cpu_seconds() - cpu
 
 

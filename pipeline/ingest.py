@@ -28,7 +28,6 @@ import array
 import logging
 import math
 import os
-import sys
 import time
 from contextlib import closing, contextmanager
 from dataclasses import asdict, dataclass, field
@@ -544,16 +543,6 @@ def check_up_to_date(store: Store, source: ClipSource, options: IngestOptions) -
 
 
 # ------------------------------------------------------------------------------ workers
-def _worker_init() -> None:
-    """Per worker process (`prism.pipeline.worker_pool`): one thread for OpenCV (and torch if
-    loaded), so workers do not multiply threads."""
-    import cv2
-
-    cv2.setNumThreads(1)
-    if "torch" in sys.modules:
-        sys.modules["torch"].set_num_threads(1)
-
-
 #: A worker's open store, by path: opening one reads its metadata, and a worker takes many clips.
 _worker_stores: dict[str, Store] = {}
 
@@ -712,7 +701,7 @@ def _run_pool(todo, store_path, options, workers, threads, overlap, record, on_f
             record(ClipResult(source.clip_id, "failed", 0, f"worker died ({type(exc).__name__}: {exc})"))
 
     run_in_pool(_worker_job, [(store_path, s, options, threads, overlap) for s in todo], workers,
-                on_done=done, on_progress=on_frames, initializer=_worker_init)
+                on_done=done, on_progress=on_frames)
 
 
 def iter_results_table(summary: IngestSummary) -> Iterator[str]:

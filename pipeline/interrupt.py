@@ -7,8 +7,8 @@ whose stages hand frames to each other through queues then hangs on Ctrl-C (seen
 2-4 runs in 40). `deferred_interrupt()` turns the first Ctrl-C into a request that the
 job acts on where it checks (`check()`: between frames, between clips); a second Ctrl-C
 interrupts at once, as usual. A block can also be told to stop by something else than SIGINT
-(`stop_when`): ingest's worker processes, which leave Ctrl-C to their parent, stop when it
-sets a shared event.
+(`stop_when`): the worker processes of `prism.pipeline.worker_pool`, which leave Ctrl-C to
+their parent, stop when it sets a shared event.
 """
 
 from __future__ import annotations

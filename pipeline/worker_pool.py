@@ -13,6 +13,7 @@ arrays. What such a pool must guarantee, and how:
   the parent, on Ctrl-C, sets a shared event that each job checks where it can stop cleanly
   (`prism.pipeline.interrupt.current().check()`, between frames), cancels the jobs not
   started, waits up to STOP_GRACE_SECONDS and kills the workers still running;
+- one thread each for OpenCV and torch in a worker (the cores are the workers');
 - progress (frame counts) comes back on a queue, as the jobs run, for the parent's bar; all of
   a job's counts have arrived when its result has.
 """
@@ -68,6 +69,13 @@ def _init(progress_queue, stop_event, initializer: Callable[..., None] | None, i
     _progress_queue, _stop_event = progress_queue, stop_event
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     die_with_parent()
+    # One thread for OpenCV (and torch, if loaded already): N workers each running a pool of
+    # a thread per core would multiply the threads by N.
+    import cv2
+
+    cv2.setNumThreads(1)
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(1)
     if initializer is not None:
         initializer(*initargs)
 
@@ -91,7 +99,8 @@ def run_in_pool(fn: Callable[..., Any], jobs: Sequence[tuple], workers: int, *,
 
     Args:
         fn, initializer: module-level functions (they are pickled by name); `initializer(*initargs)`
-            runs once in each worker, after it is tied to this process and ignores SIGINT.
+            runs once in each worker, after it is tied to this process, ignores SIGINT and
+            has one thread for OpenCV (and torch, if imported by then).
         on_done: called in this process, in completion order, with a job's args and its future
             (whose `result()` raises what the job raised, or BrokenProcessPool when the worker died).
         on_progress: called with the frame counts workers send with `report_progress`.

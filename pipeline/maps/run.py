@@ -246,13 +246,12 @@ _worker_state: tuple[Store, list[Extractor], MapsRequest] | None = None
 
 
 def _worker_init(store_path: str, request: MapsRequest) -> None:
-    """Per worker process (`prism.pipeline.worker_pool`): one thread for OpenCV and torch, the
-    store opened and the extractors built once for all the clips it takes."""
+    """Per worker process (`prism.pipeline.worker_pool`): the store opened and the extractors
+    built once for all the clips it takes, with one torch thread (the pool limits OpenCV's, and
+    torch's only where it is loaded before this)."""
     global _worker_state
-    import cv2
     import torch
 
-    cv2.setNumThreads(1)
     torch.set_num_threads(1)
     _worker_state = (Store(store_path, mode="a"), build_extractors(request), request)
 
