@@ -129,6 +129,11 @@ def transcode_h264(source_root: Path, target_root: Path, crf: int = 18) -> list[
     return _videos(target_root)
 
 
+def _raise_failure(args: tuple, result, failure: str | None) -> None:
+    if failure is not None:
+        raise SystemExit(f"pool start-up: {failure}")
+
+
 def pool_startup(workers: int) -> tuple[float, float]:
     """(wall seconds, CPU seconds) of starting `workers` ingest worker processes as `run_ingest`
     does (the pool's spawn and worker set-up, importing ingest) and stopping them, with no clip."""
@@ -136,7 +141,7 @@ def pool_startup(workers: int) -> tuple[float, float]:
 
     start, cpu = time.perf_counter(), _cpu_seconds()
     worker_pool.run_in_pool(ingest.decoder_threads, [(k,) for k in range(1, workers + 1)], workers,
-                            on_done=lambda args, future: future.result())
+                            on_done=_raise_failure)
     return time.perf_counter() - start, _cpu_seconds() - cpu
 
 

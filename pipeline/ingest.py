@@ -693,12 +693,8 @@ def _run_here(todo, store: Store, options, threads, overlap, record, on_frames) 
 
 
 def _run_pool(todo, store_path, options, workers, threads, overlap, record, on_frames) -> None:
-    def done(args: tuple, future) -> None:
-        source = args[1]
-        try:
-            record(future.result())
-        except Exception as exc:  # the worker process itself died (killed, out of memory)
-            record(ClipResult(source.clip_id, "failed", 0, f"worker died ({type(exc).__name__}: {exc})"))
+    def done(args: tuple, result: ClipResult | None, failure: str | None) -> None:
+        record(result if failure is None else ClipResult(args[1].clip_id, "failed", 0, failure))
 
     run_in_pool(_worker_job, [(store_path, s, options, threads, overlap) for s in todo], workers,
                 on_done=done, on_progress=on_frames)

@@ -92,7 +92,7 @@ def _call(fn: Callable[..., Any], args: tuple) -> Any:
 
 
 def run_in_pool(fn: Callable[..., Any], jobs: Sequence[tuple], workers: int, *,
-                on_done: Callable[[tuple, cf.Future], None],
+                on_done: Callable[[tuple, Any, str | None], None],
                 on_progress: Callable[[int], None] | None = None,
                 initializer: Callable[..., None] | None = None, initargs: tuple = ()) -> None:
     """Run `fn(*args)` for each `args` of `jobs` in `workers` spawned processes.
@@ -101,8 +101,10 @@ def run_in_pool(fn: Callable[..., Any], jobs: Sequence[tuple], workers: int, *,
         fn, initializer: module-level functions (they are pickled by name); `initializer(*initargs)`
             runs once in each worker, after it is tied to this process, ignores SIGINT and
             has one thread for OpenCV (and torch, if imported by then).
-        on_done: called in this process, in completion order, with a job's args and its future
-            (whose `result()` raises what the job raised, or BrokenProcessPool when the worker died).
+        on_done: called in this process, in completion order, with a job's args, its result
+            and None, or None and the reason it has none ("worker died (BrokenProcessPool:
+            ...)": the worker was killed or ran out of memory; or what the job raised, or why
+            it could not be sent, named the same way: the stages' jobs do not raise).
         on_progress: called with the frame counts workers send with `report_progress`.
 
     Raises:
@@ -132,12 +134,20 @@ def run_in_pool(fn: Callable[..., Any], jobs: Sequence[tuple], workers: int, *,
             drain()
             stop.check()
             for future in done:
-                on_done(pending.pop(future), future)
+                on_done(pending.pop(future), *_outcome(future))
         drain()
     except BaseException:
         _stop(pool, pending, stop_event)
         raise
     pool.shutdown(wait=True)
+
+
+def _outcome(future: cf.Future) -> tuple[Any, str | None]:
+    """(result, None), or (None, why there is none) when the job did not return."""
+    try:
+        return future.result(), None
+    except Exception as exc:
+        return None, f"worker died ({type(exc).__name__}: {exc})"
 
 
 def _stop(pool: cf.ProcessPoolExecutor, pending: dict, stop_event) -> None:

@@ -293,11 +293,8 @@ def run_maps(
         return [_clip_maps(store, clip_id, extractors, request, on_frames) for clip_id in clip_ids]
     results: list[ClipMapsResult] = []
 
-    def done(args: tuple, future) -> None:
-        try:
-            results.append(future.result())
-        except Exception as exc:  # the worker process itself died (killed, out of memory)
-            results.append(ClipMapsResult(args[0], error=f"worker died ({type(exc).__name__}: {exc})"))
+    def done(args: tuple, result: ClipMapsResult | None, failure: str | None) -> None:
+        results.append(result if failure is None else ClipMapsResult(args[0], error=failure))
 
     # One job per clip (not a fixed share of the clips per worker): progress arrives frame by
     # frame, and a worker that drew short clips takes more.
