@@ -1,16 +1,18 @@
 """Frames per second of the synthetic writers: render only, and render + write, per layout.
 
-    python bench/synth.py [--size 320x256] [--frames 30] [--clips 1] [--seed 0] [--out DIR]
+    python bench/synth.py [--size 320x256] [--frames 30] [--clips 1] [--seed 0] [--out DIR] [--workers N]
 
 The baseline renders the same clips without writing anything, so the ratio of the two rates
 is what putting frames on disk (PNG/TIFF, video encoding, polyline tracing) costs. The
 write-only column replays the frames of the baseline from memory into the writer, timing the
-writer alone. Output goes to a temporary folder unless --out is given; it is deleted afterwards.
+writer alone. The last two columns write the same clips rendered by `--workers` processes
+(default: one per core; pool start-up included) and their speed-up over one process. Output goes to a temporary folder unless --out is given; it is deleted afterwards.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import tempfile
 import time
@@ -28,9 +30,10 @@ def _render_only(layout: str, clips: int, frames: int, size: tuple[int, int], se
     return time.perf_counter() - start, kept
 
 
-def _write(layout: str, out: Path, clips: int, frames: int, size: tuple[int, int], seed: int, source=None) -> float:
+def _write(layout: str, out: Path, clips: int, frames: int, size: tuple[int, int], seed: int, source=None,
+           workers: int = 1) -> float:
     start = time.perf_counter()
-    write_dataset(layout, out, clips, frames, size, None, seed, source=source)
+    write_dataset(layout, out, clips, frames, size, None, seed, source=source, workers=workers)
     return time.perf_counter() - start
 
 
@@ -42,20 +45,25 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=None, help="keep the written layouts here")
     parser.add_argument("--layouts", nargs="*", default=list(LAYOUTS), choices=LAYOUTS)
+    parser.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                        help="processes for the pooled run (default: one per core)")
     args = parser.parse_args()
     size = parse_size(args.size)
     out = args.out or Path(tempfile.mkdtemp(prefix="prism-bench-synth-"))
     n = args.clips * args.frames
     print(f"{args.clips} clip(s) x {args.frames} frames at {size[0]}x{size[1]}, seed {args.seed}")
-    print(f"{'layout':<12} {'render fps':>11} {'render+write fps':>17} {'ratio':>7} {'write-only fps':>15}")
+    print(f"{'layout':<12} {'render fps':>11} {'render+write fps':>17} {'ratio':>7} {'write-only fps':>15} "
+          f"{f'{args.workers} workers fps':>16} {'speed-up':>9}")
     try:
         for layout in args.layouts:
             render_s, kept = _render_only(layout, args.clips, args.frames, size, args.seed)
             total_s = _write(layout, out / layout, args.clips, args.frames, size, args.seed)
             write_s = _write(layout, out / f"{layout}-replay", args.clips, args.frames, size, args.seed,
                              source=lambda request: iter(kept[request.index]))
+            pooled_s = _write(layout, out / f"{layout}-pooled", args.clips, args.frames, size, args.seed,
+                              workers=args.workers)
             print(f"{layout:<12} {n / render_s:>11.2f} {n / total_s:>17.2f} {total_s / render_s:>7.2f} "
-                  f"{n / write_s:>15.1f}")
+                  f"{n / write_s:>15.1f} {n / pooled_s:>16.2f} {total_s / pooled_s:>9.2f}")
     finally:
         if args.out is None:
             shutil.rmtree(out, ignore_errors=True)

@@ -64,18 +64,23 @@ def report_progress(n: int) -> None:
         _progress_queue.put(n)
 
 
-def _init(progress_queue, stop_event, initializer: Callable[..., None] | None, initargs: tuple) -> None:
-    global _progress_queue, _stop_event
-    _progress_queue, _stop_event = progress_queue, stop_event
+def prepare_worker() -> None:
+    """In a freshly spawned worker: ignore SIGINT (Ctrl-C is the parent's), die with the
+    parent, and use one thread for OpenCV (and torch, if loaded already): N workers each
+    running a pool of a thread per core would multiply the threads by N."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     die_with_parent()
-    # One thread for OpenCV (and torch, if loaded already): N workers each running a pool of
-    # a thread per core would multiply the threads by N.
     import cv2
 
     cv2.setNumThreads(1)
     if "torch" in sys.modules:
         sys.modules["torch"].set_num_threads(1)
+
+
+def _init(progress_queue, stop_event, initializer: Callable[..., None] | None, initargs: tuple) -> None:
+    global _progress_queue, _stop_event
+    _progress_queue, _stop_event = progress_queue, stop_event
+    prepare_worker()
     if initializer is not None:
         initializer(*initargs)
 

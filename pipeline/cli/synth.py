@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import typer
@@ -30,6 +31,9 @@ def synth(
                                 help="Mean camera speed, mm per frame (default: hyperkvasir 4, c3vd 0.5, "
                                      "segcol 2, endomapper 0.5)."),
     seed: int = typer.Option(0, "--seed", metavar="S", help="Same seed and options, same files."),
+    workers: int = typer.Option(0, "--workers", metavar="N",
+                                help="Processes rendering frames (0: one per CPU core); the files are the same "
+                                     "for any N."),
 ) -> None:
     """Render a synthetic colon and write it exactly as a real dataset's release lays it out.
 
@@ -41,13 +45,23 @@ def synth(
 
     spec = layout_spec(layout)
     frame_size = parse_size(size) if size is not None else None
+    n_workers = _workers(workers)
     # Plan first so that every bad option is reported before anything is rendered.
     planned = plan_clips(layout, clips, frames, frame_size, speed, seed)
     prepare_output(layout, out, planned)
     total = sum(clip.request.n_frames for clip in planned)
     with tqdm(total=total, desc=f"synth {spec.name}", unit="frame", leave=False) as bar:
-        summary = write_dataset(layout, out, clips, frames, frame_size, speed, seed, progress=bar.update)
+        summary = write_dataset(layout, out, clips, frames, frame_size, speed, seed, progress=bar.update,
+                                workers=n_workers)
     _print_summary(summary)
+
+
+def _workers(workers: int) -> int:
+    from prism.pipeline.errors import InputError
+
+    if workers < 0:
+        raise InputError("--workers", f"expected 0 (one per core) or more, got {workers}")
+    return workers or (os.cpu_count() or 1)
 
 
 def _print_summary(summary) -> None:

@@ -81,6 +81,7 @@ def test_size_and_seed_options_reach_the_files(tmp_path):
     (["c3vd", "{out}", "--size", "96x"], "--size: expected WIDTHxHEIGHT in pixels"),
     (["hyperkvasir", "{out}", "--size", "97x80"], "--size: this layout writes 4:2:0 video"),
     (["c3vd", "{out}", "--speed", "-1"], "--speed: expected mm per frame > 0"),
+    (["c3vd", "{out}", "--workers", "-1"], "--workers: expected 0 (one per core) or more, got -1"),
     (["c3vd", "{blocked}"], "cannot write here"),
 ])
 def test_bad_input_is_one_error_line_and_a_nonzero_exit(tmp_path, args, message):

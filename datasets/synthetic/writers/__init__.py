@@ -11,6 +11,7 @@ written clip, plan it again with `plan_clips` and render its request with `rende
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 from pathlib import Path
@@ -34,6 +35,7 @@ from prism.datasets.synthetic.writers.common import (
     render_clip,
     render_clip_frame,
 )
+from prism.datasets.synthetic.writers.pooled import PooledRenderer
 from prism.pipeline.errors import InputError
 
 logger = logging.getLogger(__name__)
@@ -81,7 +83,8 @@ def plan_clips(layout: str, clips: int, frames: int | None = None, size: tuple[i
 
 def write_dataset(layout: str, out: str | os.PathLike, clips: int, frames: int | None = None,
                   size: tuple[int, int] | None = None, speed: float | None = None, seed: int = 0,
-                  progress: Progress | bool | None = None, *, source: FrameSource | None = None) -> WriteSummary:
+                  progress: Progress | bool | None = None, *, source: FrameSource | None = None,
+                  workers: int = 1) -> WriteSummary:
     """Render `clips` synthetic clips and write them under `out` in `layout`'s on-disk layout.
 
     Args:
@@ -96,11 +99,15 @@ def write_dataset(layout: str, out: str | os.PathLike, clips: int, frames: int |
         progress: called with 1 after every written frame (e.g. a tqdm bar's `update`); True
             shows a tqdm bar on stderr for callers without one of their own.
         source: where frames come from (default: the synthetic renderer, `render_clip`).
+        workers: processes rendering the frames of the default source (>= 1; 2 or more render
+            in a pool, `PooledRenderer`, and write the same files).
 
     Returns:
         What was written where. Raises InputError for bad options or an unwritable `out`.
     """
     module = _module(layout)
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise InputError("--workers", f"must be a whole number of at least 1, got {workers!r}")
     planned = plan_clips(layout, clips, frames, size, speed, seed)
     root = prepare_output(layout, out, planned)
     first = planned[0].request
@@ -114,7 +121,10 @@ def write_dataset(layout: str, out: str | os.PathLike, clips: int, frames: int |
     elif progress is False:
         progress = None
     try:
-        written, files = module.write(root, planned, source or render_clip, progress, int(seed))
+        with contextlib.ExitStack() as stack:
+            if source is None:
+                source = stack.enter_context(PooledRenderer(workers)) if workers > 1 else render_clip
+            written, files = module.write(root, planned, source, progress, int(seed))
     finally:
         if bar is not None:
             bar.close()

@@ -140,7 +140,8 @@ def naming_rng(seed: int, layout: str, index: int) -> np.random.Generator:
     return np.random.default_rng([int(seed), tag, int(index)])
 
 
-def _scene_and_path(request: ClipRequest):
+def scene_and_path(request: ClipRequest):
+    """The scene and camera path a request's frames are rendered from."""
     # Imported here so that the writers import (and can be tested) without the renderer.
     from prism.datasets.synthetic import make_path, make_scene, required_length_mm
 
@@ -154,17 +155,19 @@ def render_clip(request: ClipRequest) -> Iterator[Any]:
     """The frames of a clip from the synthetic renderer, one at a time (the default source)."""
     from prism.datasets.synthetic import render_sequence
 
-    scene, path = _scene_and_path(request)
+    scene, path = scene_and_path(request)
     return iter(render_sequence(scene, request.camera, path, seed=request.seed, field=request.field))
 
 
-def render_clip_frame(request: ClipRequest, index: int) -> Any:
-    """Frame `index` of `render_clip(request)`, rendered alone (to check one written frame)."""
+def render_clip_frame(request: ClipRequest, index: int, known: tuple | None = None) -> Any:
+    """Frame `index` of `render_clip(request)`, rendered alone (to check one written frame, or
+    to render a clip's frames in several processes). `known`: the request's `scene_and_path`
+    when the caller keeps it (it is built from the request otherwise, ~60 ms)."""
     from prism.datasets.synthetic import frame_seed, render_frame
 
     if not 0 <= index < request.n_frames:
         raise InputError("index", f"expected a frame index in [0, {request.n_frames}), got {index}")
-    scene, path = _scene_and_path(request)
+    scene, path = known or scene_and_path(request)
     # The same call render_sequence makes for frame `index` (its documented contract).
     next_pose = path.poses[index + 1] if index + 1 < request.n_frames else None
     return render_frame(scene, request.camera, path.poses[index], seed=frame_seed(request.seed, index),
