@@ -2,18 +2,23 @@
 
 from __future__ import annotations
 
-import torch
+from typing import TYPE_CHECKING
 
 from prism.pipeline.errors import InputError
 
+if TYPE_CHECKING:
+    import torch
 
-def resolve_device(name: str, option: str = "--device") -> torch.device:
+
+def resolve_device(name: str, option: str = "--device") -> "torch.device":
     """`auto` (CUDA when available), `cpu`, `cuda` or `cuda:N`, checked against this machine.
 
     Raises:
         InputError naming `option`: not a device torch knows, another device type, or CUDA asked
         for where no CUDA device is available.
     """
+    import torch  # here, not at the top: `prism-train --help` should not wait seconds for torch
+
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     try:

@@ -79,6 +79,15 @@ def test_the_command_line_loads_without_the_heavy_libraries():
     assert done.stdout.strip() == "[]"
 
 
+@pytest.mark.parametrize("module", ["prism.train.cli.train", "prism.train.cli.eval"])
+def test_the_training_and_evaluation_command_lines_load_without_torch(module):
+    # torch takes seconds to import: `prism-train --help` and a mistyped option should not wait
+    # for it (it took 4.5 s when the device check imported torch at the top).
+    done = _run(f"import sys, {module}; print([m for m in ('torch', 'cv2', 'zarr') if m in sys.modules])")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
+
+
 def test_the_synth_commands_layout_list_is_the_writers():
     from prism.datasets.synthetic.writers import LAYOUTS
     from prism.pipeline.cli import synth
