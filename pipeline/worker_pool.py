@@ -155,14 +155,20 @@ def _outcome(future: cf.Future) -> tuple[Any, str | None]:
         return None, f"worker died ({type(exc).__name__}: {exc})"
 
 
+def pool_processes(pool: cf.ProcessPoolExecutor) -> list:
+    """The worker processes of a pool, to kill them. Private to concurrent.futures, but the
+    pool offers no other way to reach them (and forgets them on shutdown)."""
+    return list((getattr(pool, "_processes", None) or {}).values())
+
+
 def _stop(pool: cf.ProcessPoolExecutor, pending: dict, stop_event) -> None:
     """Stop a pool at once: jobs not started are cancelled, running ones stop at their next
     check. Waits for that up to STOP_GRACE_SECONDS, or until a second Ctrl-C, then kills the
     workers still running."""
     stop_event.set()
-    # Private, but the pool offers no other way to reach its processes (and forgets them on
-    # shutdown); a kill leaves the clip unfinished, which the next run replaces.
-    processes = list((getattr(pool, "_processes", None) or {}).values())
+    # Taken now: the pool forgets its processes on shutdown. A kill leaves the clip unfinished,
+    # which the next run replaces.
+    processes = pool_processes(pool)
     # Cancelled here rather than by shutdown(cancel_futures=True), which leaves it to the pool's
     # thread, later: a future it cancels after `running` is taken would never count as done
     # for cf.wait (nothing notifies a cancelled future the pool drops).

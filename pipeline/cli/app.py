@@ -16,12 +16,13 @@ from __future__ import annotations
 
 import errno
 import gc
+import os
 from typing import NoReturn
 
 import typer
 from typer.core import TyperCommand, TyperGroup
 
-from prism.pipeline.errors import PrismError
+from prism.pipeline.errors import InputError, PrismError
 
 try:  # typer >= 0.20 vendors click; older releases use click itself
     from typer._click.exceptions import UsageError
@@ -154,3 +155,10 @@ def fail(message: str, code: int = EXIT_BAD_INPUT) -> None:
     """Print one error line to stderr and exit with `code` (never returns)."""
     typer.echo(f"error: {message}", err=True)
     raise typer.Exit(code)
+
+
+def resolve_workers(workers: int) -> int:
+    """A `--workers` option's value as a process count: 0 means one per CPU core."""
+    if workers < 0:
+        raise InputError("--workers", f"expected 0 (one per core) or more, got {workers}")
+    return workers or (os.cpu_count() or 1)

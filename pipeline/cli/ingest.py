@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import time
 from enum import Enum
 from pathlib import Path
@@ -13,7 +12,7 @@ from tqdm import tqdm
 
 from prism.datasets import registry
 from prism.datasets.registry import DATASETS
-from prism.pipeline.cli.app import app
+from prism.pipeline.cli.app import app, resolve_workers
 from prism.pipeline.errors import InputError
 from prism.pipeline.paths import default_raw, default_store
 from prism.pipeline.shards import parse_shard
@@ -78,9 +77,7 @@ def ingest(
     options = IngestOptions(size=size, crop=crop, max_frames=max_frames, target_fps=target_fps,
                             camera=camera_model.to_dict() if camera_model is not None else None)
     shard_k_n = parse_shard(shard)
-    if workers < 0:
-        raise InputError("--workers", f"expected 0 (one per core) or more, got {workers}")
-    n_workers = workers or (os.cpu_count() or 1)
+    n_workers = resolve_workers(workers)
     raw = root if root is not None else default_raw(name)
     store = out if out is not None else default_store()
     _check_store_target(store)

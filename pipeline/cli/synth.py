@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import typer
 from tqdm import tqdm
 
-from prism.pipeline.cli.app import app
+from prism.pipeline.cli.app import app, resolve_workers
 
 #: `prism.datasets.synthetic.writers.LAYOUTS` (a test keeps them equal), named here so that
 #: `--help` does not load the renderer and the dataset adapters behind it.
@@ -45,7 +44,7 @@ def synth(
 
     spec = layout_spec(layout)
     frame_size = parse_size(size) if size is not None else None
-    n_workers = _workers(workers)
+    n_workers = resolve_workers(workers)
     # Plan first so that every bad option is reported before anything is rendered.
     planned = plan_clips(layout, clips, frames, frame_size, speed, seed)
     prepare_output(layout, out, planned)
@@ -54,14 +53,6 @@ def synth(
         summary = write_dataset(layout, out, clips, frames, frame_size, speed, seed, progress=bar.update,
                                 workers=n_workers)
     _print_summary(summary)
-
-
-def _workers(workers: int) -> int:
-    from prism.pipeline.errors import InputError
-
-    if workers < 0:
-        raise InputError("--workers", f"expected 0 (one per core) or more, got {workers}")
-    return workers or (os.cpu_count() or 1)
 
 
 def _print_summary(summary) -> None:

@@ -22,7 +22,7 @@ from typing import Any, Iterator
 
 from prism.datasets.synthetic.writers.common import ClipRequest, render_clip_frame, scene_and_path
 from prism.pipeline.errors import PrismError
-from prism.pipeline.worker_pool import prepare_worker
+from prism.pipeline.worker_pool import pool_processes, prepare_worker
 
 #: Frames rendered ahead of the writer, per worker: enough to keep every worker busy while the
 #: writer encodes one.
@@ -102,8 +102,7 @@ class PooledRenderer:
         if not kill:
             pool.shutdown(wait=True)
             return
-        # Private, but the pool offers no other way to reach its processes.
-        processes = list((getattr(pool, "_processes", None) or {}).values())
+        processes = pool_processes(pool)
         pool.shutdown(wait=False, cancel_futures=True)
         for process in processes:
             if process.is_alive():
