@@ -181,6 +181,37 @@ def test_source_giving_too_few_frames_is_an_error(tmp_path):
         write_dataset("segcol", tmp_path, 1, 3, SMALL, source=short)
 
 
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_a_run_stopped_partway_leaves_out_as_it_was_and_the_rerun_writes_it_all(tmp_path, layout):
+    # Ctrl-C during the second clip: nothing of the run is left in OUT (not the first clip,
+    # whose path a rerun would refuse, nor half the second), and the same command then writes
+    # exactly what an uninterrupted run writes.
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "keep.txt").write_text("the user's own file")
+
+    def interrupted(request):
+        for i, frame in enumerate(fake_frames(request)):
+            if request.index == 1 and i == 2:
+                raise KeyboardInterrupt
+            yield frame
+
+    with pytest.raises(KeyboardInterrupt):
+        write_dataset(layout, out, 2, 4, SMALL, None, 7, source=interrupted)
+    assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+
+    write_fake(layout, out)
+    write_fake(layout, tmp_path / "straight")
+    assert tree_digest(out) == {"keep.txt": tree_digest(out)["keep.txt"], **tree_digest(tmp_path / "straight")}
+
+
+def test_a_file_outside_the_layouts_targets_is_reported(tmp_path, monkeypatch):
+    # The staging folder is moved target by target: a writer writing elsewhere would lose files.
+    monkeypatch.setattr(c3vd, "targets", lambda planned: [])
+    with pytest.raises(PrismError, match=r"synth wrote files its layout does not list: \['cecum_t1_a/0000_color.png'"):
+        write_fake("c3vd", tmp_path, clips=1, frames=1)
+
+
 def test_progress_is_told_every_frame(tmp_path, capsys):
     counts = []
     summary = write_fake("segcol", tmp_path / "a", clips=2, frames=3, progress=counts.append)

@@ -14,6 +14,8 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import shutil
+import tempfile
 from pathlib import Path
 from types import ModuleType
 
@@ -36,7 +38,7 @@ from prism.datasets.synthetic.writers.common import (
     render_clip_frame,
 )
 from prism.datasets.synthetic.writers.pooled import PooledRenderer
-from prism.pipeline.errors import InputError
+from prism.pipeline.errors import InputError, PrismError
 
 logger = logging.getLogger(__name__)
 
@@ -90,7 +92,10 @@ def write_dataset(layout: str, out: str | os.PathLike, clips: int, frames: int |
     Args:
         layout: one of LAYOUTS.
         out: output folder (created if needed; nothing in it is overwritten: a clip or file
-            that already exists is an InputError, raised before anything is written).
+            that already exists is an InputError, raised before anything is written). The
+            dataset is written into a hidden folder inside `out` and moved into place when
+            complete: a run stopped early (Ctrl-C, an error) leaves `out` as it was, so the same
+            command can simply be run again.
         clips: number of clips (>= 1).
         frames: frames per clip (>= 1); None = the layout's default.
         size: (width, height) of the written frames, pixels; None = the layout's default.
@@ -124,12 +129,35 @@ def write_dataset(layout: str, out: str | os.PathLike, clips: int, frames: int |
         with contextlib.ExitStack() as stack:
             if source is None:
                 source = stack.enter_context(PooledRenderer(workers)) if workers > 1 else render_clip
-            written, files = module.write(root, planned, source, progress, int(seed))
+            staging = Path(tempfile.mkdtemp(prefix=STAGING_PREFIX, dir=root))
+            stack.callback(shutil.rmtree, staging, ignore_errors=True)
+            written, files = module.write(staging, planned, source, progress, int(seed))
+            _move_into_place(staging, root, module.targets(planned))
     finally:
         if bar is not None:
             bar.close()
     return WriteSummary(layout=layout, root=Path(root), size=first.size, speed_mm_per_frame=first.speed_mm_per_frame,
                         seed=int(seed), clips=tuple(written), files=tuple(files))
+
+
+#: Name prefix of the hidden folder a dataset is written in before it is moved into `out`.
+STAGING_PREFIX = ".prism-synth-partial-"
+
+
+def _move_into_place(staging: Path, root: Path, targets: list[str]) -> None:
+    """Move each written target from `staging` to the same path under `root` (a rename on one
+    file system); every file written must belong to a target."""
+    for target in targets:
+        dest = root / target
+        if dest.exists():  # created by someone else since prepare_output looked
+            raise InputError(dest, "appeared while synth was writing; nothing was moved into place")
+    for target in targets:
+        dest = root / target
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(staging / target, dest)
+    stray = sorted(p.relative_to(staging).as_posix() for p in staging.rglob("*") if p.is_file())
+    if stray:  # a writer wrote outside its `targets`: a bug, not bad input
+        raise PrismError(f"synth wrote files its layout does not list: {stray}")
 
 
 def prepare_output(layout: str, out: str | os.PathLike, planned: list) -> Path:
