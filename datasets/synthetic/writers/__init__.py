@@ -32,6 +32,7 @@ from prism.datasets.synthetic.writers.common import (
     check_counts,
     check_size,
     check_speed,
+    check_whole,
     clip_seed,
     prepare_out,
     render_clip,
@@ -111,8 +112,7 @@ def write_dataset(layout: str, out: str | os.PathLike, clips: int, frames: int |
         What was written where. Raises InputError for bad options or an unwritable `out`.
     """
     module = _module(layout)
-    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise InputError("--workers", f"must be a whole number of at least 1, got {workers!r}")
+    check_whole("--workers", workers, 1)
     planned = plan_clips(layout, clips, frames, size, speed, seed)
     root = prepare_output(layout, out, planned)
     first = planned[0].request

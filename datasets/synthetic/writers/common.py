@@ -177,8 +177,13 @@ def render_clip_frame(request: ClipRequest, index: int, known: tuple | None = No
 def check_counts(clips: int, frames: int, seed: int) -> None:
     """Raise InputError unless clips and frames are positive integers and seed is >= 0."""
     for option, value, least in (("--clips", clips, 1), ("--frames", frames, 1), ("--seed", seed, 0)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
-            raise InputError(option, f"must be a whole number of at least {least}, got {value!r}")
+        check_whole(option, value, least)
+
+
+def check_whole(option: str, value: Any, least: int) -> None:
+    """Raise InputError naming `option` unless `value` is a whole number (not a bool) >= `least`."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < least:
+        raise InputError(option, f"must be a whole number of at least {least}, got {value!r}")
 
 
 def check_size(size: tuple[int, int], *, even: bool) -> tuple[int, int]:

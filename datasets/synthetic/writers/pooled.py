@@ -28,20 +28,14 @@ from prism.pipeline.worker_pool import pool_processes, prepare_worker
 #: writer encodes one.
 AHEAD_PER_WORKER = 2
 
-# In a worker: the scene and path of the clip it rendered last (clips arrive one after another).
-_known: tuple[tuple, tuple] | None = None
-
-
-def _scene_key(request: ClipRequest) -> tuple:
-    # What `scene_and_path` builds from (the camera only changes how the scene is seen).
-    return request.seed, request.n_frames, request.speed_mm_per_frame
+# In a worker: the last clip's request and its scene and path (clips arrive one after another).
+_known: tuple[ClipRequest, tuple] | None = None
 
 
 def _render(request: ClipRequest, index: int) -> Any:
     global _known
-    key = _scene_key(request)
-    if _known is None or _known[0] != key:
-        _known = (key, scene_and_path(request))
+    if _known is None or _known[0] != request:
+        _known = (request, scene_and_path(request))
     return render_clip_frame(request, index, _known[1])
 
 
