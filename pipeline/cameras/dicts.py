@@ -81,6 +81,10 @@ def camera_from_dict(d: Mapping[str, Any], source: str = "camera dict"):
             if not isinstance(value, (list, tuple)) or not value:
                 raise InputError(source, f"field 'poly' must be a non-empty list [a0, a1, ...], got {value!r}")
             kwargs[key] = tuple(_number(source, f"poly[{i}]", a) for i, a in enumerate(value))
+        elif key == "stretch_order":  # a word, checked by the model (omnidirectional)
+            if not isinstance(value, str):
+                raise InputError(source, f"field 'stretch_order' must be a word, got {value!r}")
+            kwargs[key] = value
         else:
             kwargs[key] = _number(source, key, value)
     try:

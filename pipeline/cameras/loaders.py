@@ -40,7 +40,8 @@ field. Examples, one per model:
 
     # Scaramuzza omnidirectional (OCamCalib; C3VD). cx, cy 0-based pixels; poly is
     # [a0, a1, a2, ...] of f(rho) (a0 > 0, z forward); c, d, e the stretch matrix
-    # [[c, d], [e, 1]] (optional, default 1, 0, 0).
+    # (optional, default 1, 0, 0): [[c, d], [e, 1]] with stretch_order row-major (the
+    # default), [[c, e], [d, 1]] with column-major (C3VD's renderer; see omnidir.py).
     model: omnidirectional
     width: 1350
     height: 1080
@@ -50,6 +51,7 @@ field. Examples, one per model:
     c: 0.99998688224999
     d: 0.00288273829525059
     e: -0.00296316513429569
+    stretch_order: column-major
 
 Numbers may be written in any YAML or Python float form (`1e-5` is read as a number, not
 as the string YAML 1.1 would make of it).
@@ -186,10 +188,14 @@ def load_c3vd_calibration(path: str | os.PathLike) -> Omnidirectional:
     (`C3VD_CAMERA`):
 
     - cx, cy are 1-based (OCamCalib is MATLAB code): 1 is subtracted from each.
-    - The columns are already in (u, v) order: the header says `cx cy` and cx (679.5) is the
-      middle of the 1350 px width. So OCamCalib's row/column (xc/yc) swap of its own
-      `calib_results.txt`, and the matching transposition of the stretch matrix, do not apply.
-    - `e f g` are the stretch matrix entries c, d, e of [[c, d], [e, 1]].
+    - The centre is already in (u, v) order: the header says `cx cy` and cx (679.5) is the
+      middle of the 1350 px width, so OCamCalib's row/column (xc/yc) swap of its own
+      `calib_results.txt` does not apply to it.
+    - `e f g` are C3VD's stretch entries c, d, e, in that order (the names of C3VD's example
+      loader and of its renderer's `Intrinsics(..., c, d, e)`). The matrix is built as the
+      renderer builds it, `glm::mat2(c, d, e, 1)`, column-major: [[c, e], [d, 1]]
+      (`stretch_order="column-major"`), because the renderer made the depth maps; C3VD's
+      Python example reads the same numbers as [[c, d], [e, 1]]. Why: `omnidir`'s module doc.
     - a1 is not stored (OCamCalib fixes it to 0) and is inserted as 0.
 
     Raises:
@@ -232,7 +238,7 @@ def load_c3vd_calibration(path: str | os.PathLike) -> Omnidirectional:
     return Omnidirectional(
         width=int(width), height=int(height), cx=cx, cy=cy,
         poly=(values["a0"], 0.0, values["a2"], values["a3"], values["a4"]),
-        c=values["e"], d=values["f"], e=values["g"],
+        c=values["e"], d=values["f"], e=values["g"], stretch_order="column-major",
     )
 
 

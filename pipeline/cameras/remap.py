@@ -28,6 +28,10 @@ logger = logging.getLogger(__name__)
 
 # Far outside any image, inside int16 for cv2.convertMaps' fixed-point maps.
 INVALID_COORDINATE = -10000.0
+# Coordinates farther out than this (pixels) are stored as INVALID_COORDINATE: they are outside
+# any image all the same, and a wrong calibration (fx 1e308, k1 1e30) projects beyond float32's
+# range, which the cast would turn into inf with a RuntimeWarning.
+FAR_COORDINATE = 1e7
 
 # The PRISM authors' undistorted K on the 288x288 crop (184.99, 184.36, 138.94, 152.59) / 288.
 PAPER_TARGET_NORMALISED = {"fx": 0.64231, "fy": 0.64013, "cx": 0.48242, "cy": 0.52984}
@@ -89,7 +93,7 @@ def build_remap(source, target: PinholeRadTan | None = None) -> tuple[np.ndarray
     Returns:
         (map_x, map_y): float32 arrays of shape (target.height, target.width), source pixel
         coordinates for each target pixel; INVALID_COORDINATE where the ray is outside the
-        source's valid field.
+        source's valid field (or lands farther than FAR_COORDINATE pixels out).
 
     Raises:
         InputError: the target has distortion.
@@ -100,8 +104,10 @@ def build_remap(source, target: PinholeRadTan | None = None) -> tuple[np.ndarray
         raise InputError("target", f"the target of an undistortion must be a distortion-free pinhole, got {target!r}")
     u, v = np.meshgrid(np.arange(target.width, dtype=np.float64), np.arange(target.height, dtype=np.float64))
     rays = target.unproject(np.stack([u, v], axis=-1))
-    src = source.project(rays)
-    invalid = ~np.all(np.isfinite(src), axis=-1)
+    # An absurd calibration overflows to inf here: marked invalid below, no RuntimeWarning.
+    with np.errstate(over="ignore", invalid="ignore"):
+        src = source.project(rays)
+        invalid = ~np.all(np.isfinite(src) & (np.abs(src) <= FAR_COORDINATE), axis=-1)
     src[invalid] = INVALID_COORDINATE
     if np.any(invalid):
         logger.debug("remap: %d of %d target pixels are outside the source's field", int(invalid.sum()), invalid.size)

@@ -59,7 +59,10 @@ def _assert_same_camera(a, b, atol):
     assert (da["model"], da["width"], da["height"]) == (db["model"], db["width"], db["height"])
     assert da.keys() == db.keys()
     for key in da.keys() - {"model", "width", "height"}:
-        np.testing.assert_allclose(da[key], db[key], rtol=0, atol=atol, err_msg=key)
+        if isinstance(da[key], str):  # stretch_order
+            assert da[key] == db[key], key
+        else:
+            np.testing.assert_allclose(da[key], db[key], rtol=0, atol=atol, err_msg=key)
 
 
 # ---------------------------------------------------------------------------- C3VD
