@@ -15,6 +15,7 @@ from __future__ import annotations
 import re
 from functools import lru_cache
 from importlib import resources
+from typing import Any, Mapping
 
 from prism.pipeline.errors import InputError
 
@@ -91,6 +92,27 @@ def hyperkvasir_video_id(name: str) -> str | None:
     """The Hyper-Kvasir uuid inside `name` (a clip id or a source path), or None."""
     match = _UUID.search(name.lower())
     return match.group(0) if match else None
+
+
+def official_split(dataset: str, clip_id: str, attrs: Mapping[str, Any] | None = None) -> str | None:
+    """The split the dataset itself gives a clip ("train", "val" or "test"), or None when it has none.
+
+    The clip attr "split" (what the adapter recorded: C3VD's paper split, SegCol's train/valid)
+    comes first; otherwise the canonical split of the clip's name or source path (C3VD's
+    sequences). Both the samplers (which keep it under every scheme) and the manifest checks
+    (which refuse official test clips in training) ask this one function.
+
+    Raises:
+        InputError: the attr holds a split name this project does not know.
+    """
+    attrs = attrs or {}
+    try:
+        split = normalise_split(attrs.get("split"))
+    except InputError as exc:
+        raise InputError(f"clip {clip_id}", f"attr split: {exc.problem}") from None
+    if split is None:
+        split = canonical_split(dataset, clip_id) or canonical_split(dataset, str(attrs.get("source", "")))
+    return split
 
 
 def canonical_split(dataset: str, name: str) -> str | None:

@@ -52,6 +52,9 @@ class SampleOptions:
         target_motion: the motion `--interval auto` aims for (px).
         seed: seed of the video scheme's hash.
         val_fraction, test_fraction: shares of videos in val and test (video scheme).
+        allow_test_clips_in_train: let the scheme place official test clips (C3VD's test
+            sequences, ...) in any split; without it they stay in test (see splits). Recorded in
+            the manifest, where prism-train looks for it before training on such clips.
     """
 
     interval: str | None = None
@@ -67,6 +70,7 @@ class SampleOptions:
     seed: int = 0
     val_fraction: float = 0.1
     test_fraction: float = 0.1
+    allow_test_clips_in_train: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
@@ -87,6 +91,7 @@ class SampleSummary:
         intervals: dataset -> the intervals its clips use (triplets).
         skipped: reason -> number of frames left out of the written split for it.
         skipped_clips: clip id -> why it contributes nothing at all.
+        split_rules: dataset -> which rule gave its clips their split (`SplitAssignment.rules`).
     """
 
     split: str
@@ -96,6 +101,7 @@ class SampleSummary:
     intervals: dict[str, list[int]] = field(default_factory=dict)
     skipped: dict[str, int] = field(default_factory=dict)
     skipped_clips: dict[str, str] = field(default_factory=dict)
+    split_rules: dict[str, str] = field(default_factory=dict)
 
     def lines(self) -> list[str]:
         """The summary as lines of text for the terminal."""
@@ -107,6 +113,8 @@ class SampleSummary:
             f"{s} {self.samples_per_split.get(s, 0)} ({self.clips_per_split.get(s, 0)} clips)" for s in SPLITS
         )
         out.append(f"samples per split: {per_split}; written: {self.split}")
+        for dataset, rule in sorted(self.split_rules.items()):
+            out.append(f"split of {dataset}: {rule}")
         for reason, count in sorted(self.skipped.items()):
             if count:
                 out.append(f"skipped {count} frames: {reason}")
@@ -228,7 +236,9 @@ def build_manifest(store: Store | str | Path, options: SampleOptions, command: s
     if options.min_motion is not None:
         usable, skipped_clips = _motion_filter(usable, intervals, options.min_motion)
 
-    assignment = assign_splits(usable, options.scheme, options.seed, options.val_fraction, options.test_fraction)
+    assignment = assign_splits(
+        usable, options.scheme, options.seed, options.val_fraction, options.test_fraction, options.allow_test_clips_in_train
+    )
     skipped_clips.update({c: f"not in any split: {why}" for c, why in assignment.unassigned.items()})
 
     per_split = {s: _sample_split(assignment, s, by_id, intervals, options) for s in SPLITS}
@@ -283,7 +293,12 @@ def build_manifest(store: Store | str | Path, options: SampleOptions, command: s
         split=options.split,
         clips=entries,
         samples=samples,
-        created_with={"version": __version__, "command": command, "options": created_options},
+        created_with={
+            "version": __version__,
+            "command": command,
+            "options": created_options,
+            "split_rules": dict(sorted(assignment.rules.items())),
+        },
     )
 
     used_intervals: dict[str, set[int]] = {}
@@ -298,6 +313,7 @@ def build_manifest(store: Store | str | Path, options: SampleOptions, command: s
         intervals={d: sorted(ks) for d, ks in used_intervals.items()},
         skipped=skipped,
         skipped_clips=skipped_clips,
+        split_rules=dict(sorted(assignment.rules.items())),
     )
     return SampleResult(manifest, summary)
 

@@ -1,5 +1,17 @@
 """Split schemes: which frames of which clips belong to train, val and test.
 
+Official splits first, under every scheme: a clip whose dataset gives it a split (clip attr
+"split", e.g. C3VD's paper split or SegCol's train/valid, or the canonical split of its name,
+`prism.manifests.splits.official_split`) keeps that split whole, whatever `--scheme` says.
+The scheme's own rule below places only the clips without one (the videos of datasets that
+define no split: Hyper-Kvasir, EndoMapper, a video folder). The same holds for ``prism``: the
+paper applied its frame-level rule to Hyper-Kvasir, which has no official split, and a C3VD or
+SegCol clip sampled with it stays in its own split rather than being cut by frame position.
+`--allow-test-clips-in-train` (``allow_test_clips_in_train``) is the one exception: official
+*test* clips are then placed by the scheme's rule like any other clip (official train and val
+clips still keep theirs), and the manifest records that it was asked for. Each assignment says,
+per dataset, which rule gave its clips their split (`SplitAssignment.rules`).
+
 Three schemes (`--scheme`):
 
 - ``video`` (default): whole source videos go to one split, so no video straddles two splits
@@ -42,13 +54,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from prism.manifests.splits import (
-    SPLITS,
-    canonical_split,
-    hyperkvasir_video_id,
-    normalise_split,
-    paper_video_order,
-)
+from prism.manifests.splits import SPLITS, hyperkvasir_video_id, official_split, paper_video_order
 from prism.pipeline.errors import InputError
 from prism.samplers.clips import ClipInfo
 
@@ -86,12 +92,15 @@ class SplitAssignment:
         parts: split name -> clip id -> SplitPart (only clips with frames in that split).
         unassigned: clip id -> why the scheme put it in no split.
         dropped_frames: frames the scheme itself leaves out (prism: first, last, above 926).
+        rules: dataset -> which rule gave its clips their split, as a phrase for the summary
+            and the manifest (e.g. "official split (3 clips)", "video hash, seed 0 (31 clips)").
     """
 
     scheme: str
     parts: dict[str, dict[str, SplitPart]]
     unassigned: dict[str, str] = field(default_factory=dict)
     dropped_frames: int = 0
+    rules: dict[str, str] = field(default_factory=dict)
 
     def for_split(self, split: str) -> dict[str, SplitPart]:
         """Clip id -> part for one split, or for "all" (the union of train, val and test)."""
@@ -169,24 +178,35 @@ def video_split(
 # --- dataset -----------------------------------------------------------------------------------
 
 
+def clip_official_split(clip: ClipInfo) -> str | None:
+    """The split clip's dataset gives it (attr "split", else its canonical split), or None."""
+    return official_split(clip.dataset, clip.clip_id, {"split": clip.split, "source": clip.attrs.get("source", "")})
+
+
 def dataset_split(clips: Sequence[ClipInfo]) -> SplitAssignment:
     """The split each dataset records (clip attr "split"), C3VD's canonical one as a fallback."""
     split_of: dict[str, str] = {}
     unassigned: dict[str, str] = {}
     for clip in clips:
-        try:
-            split = normalise_split(clip.split)
-        except InputError as exc:
-            raise InputError(f"clip {clip.clip_id}", f"attr split: {exc.problem}") from None
-        if split is None:
-            split = canonical_split(clip.dataset, clip.clip_id) or canonical_split(
-                clip.dataset, str(clip.attrs.get("source", ""))
-            )
+        split = clip_official_split(clip)
         if split is None:
             unassigned[clip.clip_id] = f"dataset {clip.dataset!r} records no split for it"
         else:
             split_of[clip.clip_id] = split
-    return _by_clip_split("dataset", clips, split_of, unassigned)
+    assignment = _by_clip_split("dataset", clips, split_of, unassigned)
+    rules = {}
+    for dataset in sorted({c.dataset for c in clips}):
+        ids = [c.clip_id for c in clips if c.dataset == dataset]
+        n_official = sum(1 for c in ids if c in split_of)
+        phrases = [f"official split ({_clips(n_official)})"] if n_official else []
+        if len(ids) > n_official:
+            phrases.append(f"none recorded ({_clips(len(ids) - n_official)} left out)")
+        rules[dataset] = "; ".join(phrases)
+    return SplitAssignment("dataset", assignment.parts, assignment.unassigned, 0, rules)
+
+
+def _clips(n: int) -> str:
+    return f"{n} clip" + ("" if n == 1 else "s")
 
 
 # --- prism -------------------------------------------------------------------------------------
@@ -256,12 +276,39 @@ def assign_splits(
     seed: int = 0,
     val_fraction: float = 0.1,
     test_fraction: float = 0.1,
+    allow_test_clips_in_train: bool = False,
 ) -> SplitAssignment:
-    """Run split scheme `scheme` ("video", "prism" or "dataset") over `clips`."""
-    if scheme == "video":
-        return video_split(clips, seed=seed, val_fraction=val_fraction, test_fraction=test_fraction)
+    """Run split scheme `scheme` ("video", "prism" or "dataset") over `clips`.
+
+    Clips with an official split keep it (see the module doc); the scheme's rule places the
+    others. `allow_test_clips_in_train` lets the rule place official test clips too.
+    """
+    if scheme not in SCHEMES:
+        raise InputError("--scheme", f"{scheme!r}; expected one of {', '.join(SCHEMES)}")
     if scheme == "dataset":
         return dataset_split(clips)
-    if scheme == "prism":
-        return prism_split(clips)
-    raise InputError("--scheme", f"{scheme!r}; expected one of {', '.join(SCHEMES)}")
+    official = {c.clip_id: clip_official_split(c) for c in clips}
+    kept = {c: s for c, s in official.items() if s is not None and not (allow_test_clips_in_train and s == "test")}
+    rest = [c for c in clips if c.clip_id not in kept]
+    if scheme == "video":
+        inner = video_split(rest, seed=seed, val_fraction=val_fraction, test_fraction=test_fraction)
+        rule = f"video hash, seed {seed}"
+    else:
+        inner = prism_split(rest)
+        rule = "prism frame-level rule"
+    parts = {name: dict(inner.parts.get(name, {})) for name in SPLITS}
+    for clip in clips:
+        if clip.clip_id in kept:
+            parts[kept[clip.clip_id]][clip.clip_id] = _whole(clip)
+    rules = {}
+    for dataset in sorted({c.dataset for c in clips}):
+        ids = [c.clip_id for c in clips if c.dataset == dataset]
+        n_kept = sum(1 for c in ids if c in kept)
+        n_released = sum(1 for c in ids if c not in kept and official[c] == "test")
+        phrases = [f"official split ({_clips(n_kept)})"] if n_kept else []
+        if n_released:
+            phrases.append(f"{rule} for {_clips(n_released)} of its official test split (--allow-test-clips-in-train)")
+        if len(ids) - n_kept - n_released:
+            phrases.append(f"{rule} ({_clips(len(ids) - n_kept - n_released)} without an official split)")
+        rules[dataset] = "; ".join(phrases)
+    return SplitAssignment(scheme, parts, dict(inner.unassigned), inner.dropped_frames, rules)

@@ -8,6 +8,7 @@ from typing import Optional
 import typer
 
 from prism.pipeline.cli.app import app, fail
+from prism.pipeline.cli.options import finite
 from prism.pipeline.paths import default_store
 
 
@@ -39,12 +40,18 @@ def sample(
     max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, help="Use only the first M frames of each clip."),
     skip_frozen: bool = typer.Option(False, "--skip-frozen", help="Leave out samples with a frozen (repeated) frame."),
     min_motion: Optional[float] = typer.Option(
-        None, "--min-motion", min=0.0, help="Leave out clips whose median motion at their interval is below PX pixels (needs stats)."
+        None, "--min-motion", min=0.0, callback=finite, help="Leave out clips whose median motion at their interval is below PX pixels (needs stats)."
     ),
     target_motion: Optional[float] = typer.Option(
-        None, "--target-motion", help="With --interval auto: per clip, the interval whose median motion is closest to PX pixels."
+        None, "--target-motion", callback=finite, help="With --interval auto: per clip, the interval whose median motion is closest to PX pixels."
     ),
     seed: int = typer.Option(0, "--seed", help="Seed of the video scheme's hash."),
+    allow_test_clips_in_train: bool = typer.Option(
+        False,
+        "--allow-test-clips-in-train",
+        help="Let the scheme put clips of a dataset's official test split (C3VD's test sequences) in train or val; "
+        "recorded in the manifest. Without it they always stay in test, and prism-train refuses manifests holding them.",
+    ),
 ) -> None:
     """Write a manifest: exactly the triplets (or frames) asked for, with a summary of what was left out."""
     from prism.samplers.build import SampleOptions, build_manifest, default_manifest_path
@@ -61,6 +68,7 @@ def sample(
         min_motion=min_motion,
         target_motion=target_motion,
         seed=seed,
+        allow_test_clips_in_train=allow_test_clips_in_train,
     )
     result = build_manifest(store or default_store(), options)
     for line in result.summary.lines():

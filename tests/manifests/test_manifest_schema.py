@@ -61,7 +61,7 @@ def test_same_store_and_options_give_a_byte_identical_file(store_path: Path, tmp
     text = first.read_text()
     doc = json.loads(text)
     assert list(doc) == sorted(doc)
-    assert set(doc["created_with"]) == {"version", "command", "options"}
+    assert set(doc["created_with"]) == {"version", "command", "options", "split_rules"}
     assert "time" not in text and "date" not in text
     assert text.count("\n") > len(doc["samples"])  # one sample per line, readable diffs
 
