@@ -13,6 +13,7 @@ from tqdm import tqdm
 from prism.datasets import registry
 from prism.datasets.registry import DATASETS
 from prism.pipeline.cli.app import app, resolve_workers
+from prism.pipeline.cli.options import finite
 from prism.pipeline.errors import InputError
 from prism.pipeline.paths import default_raw, default_store
 from prism.pipeline.shards import parse_shard
@@ -50,7 +51,7 @@ def ingest(
     camera: Optional[str] = typer.Option(None, help="Camera YAML overriding the dataset's calibration "
                                                     "(required for `videos`; `none`: no undistortion)."),
     max_frames: Optional[int] = typer.Option(None, help="Store at most this many frames per clip."),
-    target_fps: Optional[float] = typer.Option(None, help="Subsample to about this frame rate (e.g. 25 for 50 fps)."),
+    target_fps: Optional[float] = typer.Option(None, callback=finite, help="Subsample to about this frame rate (e.g. 25 for 50 fps)."),
     crop: str = typer.Option("center", help="center: the centre square of the shorter side (the paper); "
                                             "auto: a square around the scope's field."),
     bbps: Optional[str] = typer.Option(None, help="Hyper-Kvasir: keep a BBPS category (2-3, 0-1, 0-3) or "
@@ -58,7 +59,8 @@ def ingest(
     videos: Optional[str] = typer.Option(None, help="Hyper-Kvasir: only these video ids (a file, one per "
                                                     "line), or `paper` for the paper's 31."),
     overwrite: bool = typer.Option(False, help="Re-ingest clips that are already complete."),
-    threads: Optional[int] = typer.Option(None, help="Decoder threads per clip (default: cores / workers)."),
+    threads: Optional[int] = typer.Option(None, min=0, help="Decoder threads per clip (default: cores / workers; "
+                                                          "0: FFmpeg's choice)."),
 ) -> None:
     """Decode, crop, undistort and resize every clip of a dataset into the store.
 

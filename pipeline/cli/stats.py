@@ -10,6 +10,7 @@ import typer
 from tqdm import tqdm
 
 from prism.pipeline.cli.app import app
+from prism.pipeline.cli.options import finite
 from prism.pipeline.errors import InputError
 from prism.pipeline.paths import default_store
 
@@ -52,7 +53,7 @@ def stats(
     dataset: Optional[str] = typer.Option(None, "--dataset", help="Only clips of this dataset (comma list allowed)."),
     json_output: bool = typer.Option(False, "--json", help="Print the statistics as JSON instead of a table."),
     plot: Optional[Path] = typer.Option(None, "--plot", help="Also draw motion vs interval per dataset to this PNG."),
-    target_motion: Optional[float] = typer.Option(None, "--target-motion", help="Mark this motion (px) on the plot."),
+    target_motion: Optional[float] = typer.Option(None, "--target-motion", callback=finite, help="Mark this motion (px) on the plot."),
     pairs: int = typer.Option(16, "--pairs", min=1, help="Frame pairs measured per clip and interval."),
     force: bool = typer.Option(False, "--force", help="Recompute statistics that are already stored."),
 ) -> None:

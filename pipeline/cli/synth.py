@@ -8,6 +8,7 @@ import typer
 from tqdm import tqdm
 
 from prism.pipeline.cli.app import app, resolve_workers
+from prism.pipeline.cli.options import finite
 
 #: `prism.datasets.synthetic.writers.LAYOUTS` (a test keeps them equal), named here so that
 #: `--help` does not load the renderer and the dataset adapters behind it.
@@ -26,7 +27,7 @@ def synth(
     size: str = typer.Option(None, "--size", metavar="WxH", show_default=False,
                              help="Frame size in pixels (default: hyperkvasir 720x576, c3vd 675x540 = half the "
                                   "real 1350x1080, segcol 640x480, endomapper 720x540)."),
-    speed: float = typer.Option(None, "--speed", metavar="MM_PER_FRAME", show_default=False,
+    speed: float = typer.Option(None, "--speed", metavar="MM_PER_FRAME", show_default=False, callback=finite,
                                 help="Mean camera speed, mm per frame (default: hyperkvasir 4, c3vd 0.5, "
                                      "segcol 2, endomapper 0.5)."),
     seed: int = typer.Option(0, "--seed", metavar="S", help="Same seed and options, same files."),
