@@ -122,6 +122,9 @@ class C3VDClip(ClipSource):
 
     calibration: Path | None = None
 
+    def camera_file(self) -> Path | None:
+        return self.calibration
+
     def _numbered(self):
         colors = numbered_files(self.path, _COLOR)
         depths = numbered_files(self.path, _DEPTH)

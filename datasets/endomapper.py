@@ -82,6 +82,9 @@ class EndoMapperClip(VideoClipSource):
             raise InputError(path, f"no calibration file for the endoscope named in {self.info_path.name}")
         return load_endomapper_xml(path)
 
+    def camera_file(self) -> Path | None:
+        return None if self.camera is not None else self.calibration_path()
+
     def camera_for(self, width: int, height: int) -> Any:
         from prism.pipeline.frames import fit_camera
 

@@ -123,6 +123,11 @@ class ClipSource:
         """The frames, in order, one at a time."""
         raise NotImplementedError
 
+    def camera_file(self) -> Path | None:
+        """The calibration file `camera_for` reads, to name in errors; None when the camera
+        comes from no file of the dataset (given, or a default)."""
+        return None
+
     def camera_for(self, width: int, height: int) -> Any:
         """The camera of the full source frame of this size (the calibration, rescaled if needed)."""
         from prism.pipeline.frames import fit_camera

@@ -65,6 +65,13 @@ PROGRESS_EVERY = 16
 #: valid-mask statistics (they need the clip's range of values, not every frame).
 MASK_EVERY_FRAME = 64
 MASK_STRIDE = 2
+#: A camera must map at least this share of the stored frame inside the source frame's crop
+#: and its own valid field, or the clip is refused before any frame is written. Real
+#: calibrations map all of it (Hyper-Kvasir's default camera, C3VD's and EndoMapper's: 100% at
+#: 288 px); one that maps less than a tenth is not a calibration of these frames (a principal
+#: point outside the frame, an absurd focal length or distortion) and would store black
+#: frames without one valid pixel. A merely imprecise calibration stays well above it.
+MIN_CAMERA_COVERAGE = 0.10
 
 
 @dataclass(frozen=True)
@@ -201,6 +208,43 @@ def _auto_crop(source: ClipSource, threads: int) -> Crop:
     return field_crop(brightest)
 
 
+def check_camera_coverage(plan: FramePlan, where: str | Path, camera_name: str) -> None:
+    """Refuse a frame plan whose camera maps less than MIN_CAMERA_COVERAGE of the stored frame
+    inside the source (see there); a plan without undistortion always passes.
+
+    Raises:
+        InputError: naming `where` (the clip's source, or the camera file) and the share.
+    """
+    if not plan.undistorts:
+        return
+    share = float(np.count_nonzero(plan.geometric_valid)) / plan.geometric_valid.size
+    if share >= MIN_CAMERA_COVERAGE:
+        return
+    camera = plan.source_camera
+    raise InputError(where, f"{camera_name} maps only {share:.1%} of the stored {plan.size}x{plan.size} frame "
+                            f"inside the {camera.width}x{camera.height} source frame (at least "
+                            f"{MIN_CAMERA_COVERAGE:.0%} expected; principal point ({camera.cx:g}, {camera.cy:g})): "
+                            "not a calibration of these frames")
+
+
+def check_camera_file(camera, options: IngestOptions, path: str | Path) -> None:
+    """Refuse a `--camera` calibration that leaves too little of the stored frame valid, on its
+    own image size, before any clip is read (`--crop center`; with `--crop auto` the crop, so
+    the check, waits for each clip's frames)."""
+    if options.crop != "center":
+        return
+    w, h = int(camera.width), int(camera.height)
+    plan = plan_frames(w, h, center_square_crop(w, h), options.size, camera, _target(options))
+    check_camera_coverage(plan, path, "the camera")
+
+
+def _camera_name(source: ClipSource, options: IngestOptions) -> str:
+    if options.camera is not None:
+        return "the camera (--camera)"
+    origin = source.camera_file()
+    return f"the camera of {origin}" if origin is not None else "the dataset's camera"
+
+
 def _first_frame_plan(source: ClipSource, frame: SourceFrame, options: IngestOptions, threads: int):
     height, width = frame.shape[:2]
     crop = _auto_crop(source, threads) if options.crop == "auto" else center_square_crop(width, height)
@@ -212,7 +256,9 @@ def _first_frame_plan(source: ClipSource, frame: SourceFrame, options: IngestOpt
     else:
         camera = source.camera_for(width, height)
     target = _target(options) if camera is not None else None
-    return plan_frames(width, height, crop, options.size, camera, target)
+    plan = plan_frames(width, height, crop, options.size, camera, target)
+    check_camera_coverage(plan, source.path, _camera_name(source, options))
+    return plan
 
 
 class _ClipWriter:
