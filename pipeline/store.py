@@ -53,6 +53,40 @@ class StoreError(PrismError):
     """The store is missing, of another schema, or a clip or array in it cannot be read."""
 
 
+def is_clip_name(clip_id: str) -> bool:
+    """True when `clip_id` can only name a folder directly under the store's clips/ (one path
+    component: no separator, not empty, not `.` or `..`)."""
+    text = str(clip_id)
+    return bool(text) and text not in (".", "..") and "/" not in text and "\\" not in text and "\0" not in text
+
+
+def resolve_clip_id(store_path: str | Path, clip: str, option: str = "--clip") -> str:
+    """The id of the clip of the store at `store_path` that `clip` names, refusing anything outside it.
+
+    `clip` is a clip id (a folder name under `<store>/clips/`) or a path to such a folder
+    (relative to the working directory). Whether the clip exists and is complete is the
+    caller's question (`Store.clip`); this only guarantees that no path leads elsewhere.
+
+    Raises:
+        InputError: naming `option`, when `clip` is a path outside `<store>/clips/` (e.g.
+            `../../other.zarr/clips/X`) or the clip folder is a link to a folder outside it.
+    """
+    clips_dir = (Path(store_path) / "clips").resolve()
+    text = str(clip)
+    if is_clip_name(text):
+        clip_id = text
+    else:
+        given = Path(text).resolve()
+        if given.parent != clips_dir:
+            raise InputError(option, f"{text!r} is not a clip of {store_path}: give a clip id (a folder name "
+                                     f"under {Path(store_path) / 'clips'}; see `prism-data inspect {store_path}`)")
+        clip_id = given.name
+    folder = clips_dir / clip_id
+    if folder.exists() and folder.resolve().parent != clips_dir:
+        raise InputError(option, f"{text!r}: {folder} links to {folder.resolve()}, outside the store {store_path}")
+    return clip_id
+
+
 def _compressor() -> BloscCodec:
     # lz4 decodes several times faster than zstd at a similar ratio on images; byte-shuffle
     # does nothing for uint8 data, so it is on only for wider types.
@@ -412,6 +446,8 @@ class Store:
         """'complete', 'writing' (or another unfinished state), or None when absent."""
         # The group's zarr.json read directly (Zarr v3 keeps a group's attributes in it): opening
         # the group through Zarr costs a millisecond or more, and every stage asks per clip.
+        if not is_clip_name(clip_id):  # `../../other.zarr/clips/X` is no clip of this store
+            return None
         path = self._clips_dir() / clip_id / "zarr.json"
         try:
             meta = json.loads(path.read_bytes())

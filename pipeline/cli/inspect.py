@@ -32,9 +32,11 @@ def inspect(
         if not (target.is_dir() and (target / "zarr.json").is_file()):
             raise InputError(target, "--preview needs a store folder (with zarr.json)")
         from prism.pipeline.maps.preview import write_preview
+        from prism.pipeline.store import resolve_clip_id
 
-        write_preview(target, preview, out, n_frames=frames)
-        typer.echo(f"wrote {out}: rows rgb, then the clip's maps and depth; {frames} frames of {preview}")
+        clip_id = resolve_clip_id(target, preview, "--preview")
+        write_preview(target, clip_id, out, n_frames=frames)
+        typer.echo(f"wrote {out}: rows rgb, then the clip's maps and depth; {frames} frames of {clip_id}")
         return
     if target.is_dir() and (target / "zarr.json").is_file():
         from prism.pipeline.inspect import describe_store, format_table
