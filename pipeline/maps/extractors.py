@@ -8,6 +8,7 @@ output convention), which `maps` records in the store beside the array.
 from __future__ import annotations
 
 import hashlib
+import inspect
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -49,18 +50,28 @@ class Extractor:
         return maps
 
 
+def _defaults(fn: Callable, *names: str) -> dict[str, Any]:
+    """The keyword defaults `fn` runs with (JSON types: tuples as lists), recorded as the map's
+    parameters, so a change of a default shows in the store, not only in the code."""
+    params = inspect.signature(fn).parameters
+    return {name: list(params[name].default) if isinstance(params[name].default, tuple) else params[name].default
+            for name in names}
+
+
 def _per_frame(fn: Callable[[np.ndarray, np.ndarray], np.ndarray]) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     return lambda frames, valid: np.stack([fn(f, valid) for f in frames])
 
 
 def classical_edge_extractor() -> Extractor:
     return Extractor("edge", {"extractor": classical.EDGE_EXTRACTOR, "learned": False,
+                              "parameters": _defaults(classical.classical_edges, "scales", "thin"),
                               "convention": "[0,1], thin multi-scale edges of the log diffuse (specular-free) value"},
                      _per_frame(classical.classical_edges))
 
 
 def classical_lum_extractor() -> Extractor:
     return Extractor("lum", {"extractor": classical.LUM_EXTRACTOR, "learned": False,
+                             "parameters": _defaults(classical.classical_luminance, "sigma"),
                              "convention": "[0,1], smoothed diffuse (specular-free) linear value channel"},
                      _per_frame(classical.classical_luminance))
 

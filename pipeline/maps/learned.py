@@ -242,6 +242,7 @@ def dexined_extractor(
         "weights_sha256": weights_sha256,
         "weights_format": fmt,
         "output": output,
+        "parameters": {"output": output},  # what changes the maps; device and precision do not (much)
         "convention": EDGE_CONVENTIONS[output],
         "device": str(dev),
         "precision": prec,
@@ -270,6 +271,7 @@ def lumnet_extractor(weights: Path, device: str, precision: str = "auto") -> Ext
         "weights_sha256": digest,
         "weights_files": each,
         "output": "shading",
+        "parameters": {"output": "shading"},
         "convention": LUM_CONVENTION,
         "specular_mask_head": model.decoder.specular_mask_head,
         "device": str(dev),

@@ -127,7 +127,9 @@ def quantised_maps(extractor: Extractor, frames: np.ndarray, valid: np.ndarray, 
 
 def _same_maker(existing: dict, info: dict) -> bool:
     keys = ("extractor", "weights_sha256", "output")
-    return all(existing.get(k) == info.get(k) for k in keys)
+    # Maps stored before their parameters were recorded compare by extractor, weights and output.
+    same_parameters = "parameters" not in existing or existing["parameters"] == info.get("parameters")
+    return all(existing.get(k) == info.get(k) for k in keys) and same_parameters
 
 
 class _Inline:
