@@ -10,11 +10,18 @@ with a default.
     loss:  {smoothness: 0.001, edge: 1.0, edge_loss: stage3, supervised_weight: 0.0}
     optim: {lr: 0.0001, batch_size: 12, epochs: 20, step_epochs: 15, gamma: 0.1}
     run:   {out: runs/prism, device: auto, seed: 0, stage: all, preset: prism}
+    record: {init: ..., stages: ...}   # written by the trainer, ignored when read back
+
+Every number must be finite: a NaN or infinite learning rate or loss weight only turns the
+weights into NaN, so it is refused with the key named. A run's `config.yaml` also holds a
+`record` section (what the run started from and which stages ran, see prism.train.loop); it is
+not a setting, and reading the file back as a config skips it.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Mapping
@@ -24,6 +31,9 @@ import yaml
 from prism.pipeline.errors import InputError
 
 MAP_NAMES = ("edge", "lum")
+
+#: The section of a run's config.yaml that records what the run did; not a setting.
+RECORD_SECTION = "record"
 
 
 @dataclass(frozen=True)
@@ -84,8 +94,10 @@ class LossConfig:
             says 0.1).
         edge: lambda_edge.
         edge_error_scale: the reference's 0.5 on the edge photometric error.
-        edge_loss: "none", "stage3" (PoseNet only, DepthNet frozen: the paper's proposal) or
-            "joint" (both networks trained with the edge loss in stage 2).
+        edge_loss: "stage3" (in stage 3 only: PoseNet refined, DepthNet frozen; the paper's
+            proposal and the default; stage 2 is unchanged by it), "joint" (both networks
+            trained with the edge loss in stage 2) or "none" (stage 2 runs only: stage 3 is the
+            edge-guided refinement by definition, so a run that includes it refuses "none").
         supervised_weight: weight of L1 to ground-truth depth (C3VD variant; 0 = off).
         automask: Monodepth2's identity automasking.
     """
@@ -94,7 +106,7 @@ class LossConfig:
     smoothness: float = 1e-3
     edge: float = 1.0
     edge_error_scale: float = 0.5
-    edge_loss: str = "none"
+    edge_loss: str = "stage3"
     supervised_weight: float = 0.0
     automask: bool = True
 
@@ -169,7 +181,11 @@ class TrainConfig:
         return _plain(dataclasses.asdict(self))
 
     def validate(self, source: str = "config") -> "TrainConfig":
-        """Check values a dataclass cannot: choices and ranges. Returns self."""
+        """Check values a dataclass cannot: finite numbers, choices and ranges. Returns self."""
+        for section_name, section_type in _SECTION_TYPES.items():
+            section = getattr(self, section_name)
+            for f in fields(section_type):
+                _check_finite(f"{section_name}.{f.name}", getattr(section, f.name), source)
         for name in (*self.model.depth_maps, *self.model.pose_maps):
             if name not in MAP_NAMES:
                 raise InputError(source, f"model: unknown map {name!r}; expected one of {', '.join(MAP_NAMES)}")
@@ -197,6 +213,27 @@ class TrainConfig:
         return self
 
 
+    def check_stages(self, source: str = "config") -> "TrainConfig":
+        """Refuse what a run that trains this config must not do; returns self.
+
+        A run that includes stage 3 needs the edge-guided loss (stage 3 *is* PoseNet's
+        refinement with it). Kept out of `validate` so that checkpoints written before this
+        rule still load for evaluation.
+        """
+        if self.run.stage in ("3", "all") and self.loss.edge_loss == "none":
+            raise InputError(source, f"loss.edge_loss none with run.stage {self.run.stage}: stage 3 is PoseNet's "
+                                     "refinement with the edge-guided loss and does not run without it; use "
+                                     "--edge-loss stage3 (the default) or train stage 2 alone (--stage 2)")
+        return self
+
+
+def _check_finite(key: str, value: Any, source: str) -> None:
+    items = value if isinstance(value, (list, tuple)) else (value,)
+    for item in items:
+        if isinstance(item, float) and not math.isfinite(item):
+            raise InputError(source, f"{key}: expected a finite number, got {item}")
+
+
 def _plain(value: Any) -> Any:
     if isinstance(value, dict):
         return {k: _plain(v) for k, v in value.items()}
@@ -220,7 +257,17 @@ def _coerce(section: type, name: str, value: Any, source: str) -> Any:
             return None
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise InputError(source, f"{section.__name__}.{name}: expected a number, got {value!r}")
-        return int(value) if annotation.startswith("int") else float(value)
+        if annotation.startswith("int"):
+            if isinstance(value, float) and not value.is_integer():  # also NaN and infinities
+                raise InputError(source, f"{section.__name__}.{name}: expected a whole number, got {value!r}")
+            return int(value)
+        try:
+            number = float(value)
+        except OverflowError:  # an integer beyond float's range
+            number = math.inf
+        if not math.isfinite(number):
+            raise InputError(source, f"{section.__name__}.{name}: expected a finite number, got {value!r}")
+        return number
     if annotation == "bool" and not isinstance(value, bool):
         raise InputError(source, f"{section.__name__}.{name}: expected true or false, got {value!r}")
     if annotation.startswith("str"):
@@ -244,6 +291,8 @@ def merge(config: TrainConfig, overrides: Mapping[str, Any], source: str = "conf
         raise InputError(source, "expected a mapping of sections (data, model, loss, optim, run)")
     sections = {}
     for section_name, values in overrides.items():
+        if section_name == RECORD_SECTION:  # a run's config.yaml read back: what it did, not settings
+            continue
         if section_name not in _SECTION_TYPES:
             raise InputError(source, f"unknown section {section_name!r}; expected one of {', '.join(_SECTION_TYPES)}")
         section_type = _SECTION_TYPES[section_name]

@@ -31,6 +31,21 @@ def parse_init(spec: str) -> tuple[str, Path]:
     return kind, Path(path)
 
 
+def random_init_warning(config, init: str | None) -> str | None:
+    """The warning line a run that starts stage 2 from random weights prints, or None.
+
+    The paper starts DepthNet and PoseNet from Monodepth2's KITTI weights (mono_640x192);
+    random weights stay a valid choice (an ablation, or no weights at hand), but never a
+    silent one. EdgeNet (stage 1) and a stage-3-only run (which starts from a stage-2
+    checkpoint) are not concerned.
+    """
+    if init is not None or config.run.stage not in ("2", "all"):
+        return None
+    return ("DepthNet and PoseNet start from random weights; the paper starts them from Monodepth2's "
+            "mono_640x192 weights: pass --init monodepth2:FOLDER (the folder with encoder.pth, depth.pth, "
+            "pose_encoder.pth and pose.pth)")
+
+
 def initialise(task: nn.Module, spec: str) -> list[str]:
     """Fill `task`'s networks from `spec`; returns one report line per file loaded."""
     kind, path = parse_init(spec)

@@ -145,6 +145,7 @@ class Trainer:
         self._interrupted = False
         self._board = None
         self._resume_payload: dict[str, Any] | None = None
+        self._maps_records: dict[tuple[str, ...], dict[str, Any]] = {}
 
     # --- pieces ------------------------------------------------------------------------------
 
@@ -195,7 +196,17 @@ class Trainer:
             "best": state.best,
             "best_metric": state.best_metric,
             "rng": {name: g.get_state() for name, g in generators.items()},
+            "maps": self._maps_record(task),
         }
+
+    def _maps_record(self, task) -> dict[str, Any]:
+        """What made each map the task reads (prism.train.map_record), read once per set of maps."""
+        from prism.train.map_record import training_record
+
+        names = tuple(task.required_maps)
+        if names not in self._maps_records:
+            self._maps_records[names] = training_record(self.manifest, names)
+        return self._maps_records[names]
 
     def _save(self, payload: dict[str, Any], *names: str) -> None:
         """Write `payload` once under the first name; the other names link to the same file."""
@@ -285,7 +296,7 @@ class Trainer:
                 # run shows what training changed.
                 save_checkpoint({"config": cfg.to_dict(), "task": task.task_name, "stage": stage,
                                  "models": {n: m.state_dict() for n, m in task.models().items()},
-                                 "step": 0, "epoch": 0}, self.out / "init.pt")
+                                 "step": 0, "epoch": 0, "maps": self._maps_record(task)}, self.out / "init.pt")
         dataset = self._dataset(self.manifest, task)
         if len(dataset) == 0:
             raise InputError(self.manifest.path, "manifest has no samples")

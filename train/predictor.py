@@ -59,16 +59,19 @@ class CheckpointPredictor:
         device: where inference runs.
         source: the checkpoint file (recorded in `describe`).
         stage: the checkpoint's stage ("2" or "3").
+        maps_record: what made the maps it was trained on (prism.train.map_record), None for a
+            checkpoint written before checkpoints recorded it.
     """
 
     def __init__(self, config: TrainConfig, task: torch.nn.Module, device: torch.device, source: str = "",
-                 stage: str = "2", step: int | None = None):
+                 stage: str = "2", step: int | None = None, maps_record: dict[str, Any] | None = None):
         self.config = config
         self.task = task.to(device).eval()
         self.device = device
         self.source = source
         self.stage = stage
         self.step = step
+        self.maps_record = maps_record
         self.depth_maps = tuple(config.model.depth_maps)
         self.pose_maps = tuple(config.model.pose_maps)
         self.size = config.data.size
@@ -109,7 +112,7 @@ class CheckpointPredictor:
                     path, f"{name} weights do not fit the network its config describes ({str(exc).splitlines()[0]})"
                 ) from None
         log.info("%s: %s checkpoint, stage %s, step %s", path, task_name, stage, payload.get("step"))
-        return cls(config, task, device, str(path), stage, payload.get("step"))
+        return cls(config, task, device, str(path), stage, payload.get("step"), payload.get("maps"))
 
     # --- inputs ------------------------------------------------------------------------------------
 
@@ -170,6 +173,7 @@ class CheckpointPredictor:
             "input_size": self.size,
             "depth_range": [m.min_depth, m.max_depth],
             "num_layers": m.num_layers,
+            "trained_on_maps": self.maps_record,
             "device": str(self.device),
         }
 

@@ -6,8 +6,16 @@ The nine input configurations (which maps enter DepthNet / PoseNet, after RGB):
     de        edge / RGB      dl  lum / RGB      depl edge / lum
     dlpe      lum / edge      depe edge / edge   dlpl lum / lum
 
-`prism` is `dlpe` followed by stage 3 (PoseNet refined with the edge-guided loss, DepthNet
-frozen): the paper's proposed model. `edgenet` trains DexiNed on fold labels (stage 1).
+Each of them alone trains stage 2. Followed by stage 3 (PoseNet refined with the edge-guided
+loss, DepthNet frozen; the rows of the paper's Table 3 marked with a dagger), each has a name
+of its own, the configuration's name plus `+s3`:
+
+    baseline+s3  pe+s3  pl+s3  de+s3  dl+s3  depl+s3  dlpe+s3  depe+s3  dlpl+s3
+
+`prism` is `dlpe+s3` under the paper's name: its proposed model. `edgenet` trains DexiNed on
+fold labels (stage 1). Any run that includes stage 3 (a `+s3` preset, or `--stage 3|all` with
+any preset) uses the stage-3 edge loss: it is LossConfig's default, and a run that includes
+stage 3 refuses `edge_loss: none`.
 """
 
 from __future__ import annotations
@@ -27,13 +35,17 @@ _INPUTS = {
     "dlpl": (("lum",), ("lum",)),
 }
 
-PRESETS = (*_INPUTS, "prism", "edgenet")
+#: The suffix of a configuration followed by stage 3.
+WITH_STAGE3 = "+s3"
+
+PRESETS = (*_INPUTS, *(name + WITH_STAGE3 for name in _INPUTS), "prism", "edgenet")
 
 
 def preset_overrides(name: str) -> dict:
     """The config sections a preset sets, as {section: {key: value}}."""
-    if name == "prism":
-        depth_maps, pose_maps = _INPUTS["dlpe"]
+    inputs = "dlpe" if name == "prism" else name.removesuffix(WITH_STAGE3)
+    if (name == "prism" or name.endswith(WITH_STAGE3)) and inputs in _INPUTS:
+        depth_maps, pose_maps = _INPUTS[inputs]
         return {"model": {"depth_maps": depth_maps, "pose_maps": pose_maps},
                 "loss": {"edge_loss": "stage3"}, "run": {"stage": "all", "preset": name}}
     if name == "edgenet":

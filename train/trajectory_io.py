@@ -185,6 +185,8 @@ def _data_lines(path: Path):
         text = path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise InputError(path, "file not found") from None
+    except IsADirectoryError:
+        raise InputError(path, "is a folder; expected a TUM or KITTI trajectory file") from None
     except UnicodeDecodeError:
         raise InputError(path, "not a text file (expected a TUM or KITTI trajectory)") from None
     for number, line in enumerate(text.splitlines(), start=1):

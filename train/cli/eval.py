@@ -29,6 +29,7 @@ from typing import Optional
 import typer
 
 from prism.pipeline.cli.app import make_app
+from prism.pipeline.cli.options import finite
 from prism.pipeline.errors import InputError
 from prism.train import depth_io, metrics, trajectory_io
 
@@ -155,7 +156,7 @@ def traj(
         help="prism (evo ATE/RTE/ROT), simcol (SimCol3D), sfmlearner (5-frame ATE).",
     ),
     max_diff: float = typer.Option(
-        0.01, "--max-diff", min=0.0, help="TUM: largest time difference (s) of associated poses."
+        0.01, "--max-diff", min=0.0, callback=finite, help="TUM: largest time difference (s) of associated poses."
     ),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ) -> None:
@@ -289,13 +290,14 @@ def depth(
     png_scale: Optional[float] = typer.Option(
         None,
         "--png-scale",
+        callback=finite,
         help="Millimetres per unit of 16-bit PNG depth (required for png16 files).",
     ),
     max_depth: float = typer.Option(
-        100.0, "--max-depth", help="Valid depth range upper end, mm (C3VD: 100)."
+        100.0, "--max-depth", callback=finite, help="Valid depth range upper end, mm (C3VD: 100)."
     ),
     min_depth: float = typer.Option(
-        metrics.DEFAULT_MIN_DEPTH, "--min-depth", help="Valid depth range lower end, mm."
+        metrics.DEFAULT_MIN_DEPTH, "--min-depth", callback=finite, help="Valid depth range lower end, mm."
     ),
     scaling: str = typer.Option(
         "median", "--scaling", help="median (per frame), none, or a fixed factor."
@@ -347,9 +349,10 @@ def run(
     ),
     delta: Optional[int] = typer.Option(None, "--delta", help="RPE distance in frames (default 1)."),
     max_depth: float = typer.Option(
-        metrics.C3VD_MAX_DEPTH_MM, "--max-depth", help="Depth range upper end, mm (C3VD: 100)."
+        metrics.C3VD_MAX_DEPTH_MM, "--max-depth", callback=finite, help="Depth range upper end, mm (C3VD: 100)."
     ),
-    min_depth: float = typer.Option(metrics.DEFAULT_MIN_DEPTH, "--min-depth", help="Depth range lower end, mm."),
+    min_depth: float = typer.Option(metrics.DEFAULT_MIN_DEPTH, "--min-depth", callback=finite,
+                                   help="Depth range lower end, mm."),
     scaling: str = typer.Option("median", "--scaling", help="median (per frame), none, or a fixed factor."),
     batch_size: int = typer.Option(16, "--batch-size", help="Frames per network call."),
     strips: int = typer.Option(8, "--strips", help="Frames per clip with an RGB | prediction | ground-truth strip."),
@@ -414,7 +417,7 @@ def predict(
     store: Optional[Path] = typer.Option(None, "--store", help="A prism store (with --clip)."),
     clip: Optional[str] = typer.Option(None, "--clip", help="The clip of --store to predict."),
     images: Optional[Path] = typer.Option(None, "--images", help="A folder of images, in numeric order of the names."),
-    fps: Optional[float] = typer.Option(None, "--fps", help="Frame rate of --images (default 25) or override."),
+    fps: Optional[float] = typer.Option(None, "--fps", callback=finite, help="Frame rate of --images (default 25) or override."),
     size: Optional[int] = typer.Option(
         None, "--size", help="Stored side for --video/--images (default: the checkpoint's data.size, else 288)."
     ),

@@ -2,12 +2,17 @@
 
     prism-train --manifest m.json                       # the prism preset: DLPE stage 2, then stage 3
     prism-train --manifest m.json --preset baseline --epochs 5 --out runs/baseline
+    prism-train --manifest m.json --preset dlpl+s3      # any configuration followed by stage 3
+    prism-train --manifest m.json --init monodepth2:mono_640x192/   # the paper's start (default: random)
     prism-train --manifest segcol_frames.json --preset edgenet
     prism-train --manifest m.json --out runs/prism --resume
     torchrun --nproc_per_node 4 -m prism.train.cli.train --manifest m.json   # DDP
 
 The config is built in this order, each step overriding the one before: defaults, the preset,
 `--config CFG.yaml`, then the options given here.
+
+A run folder belongs to one run: an existing, non-empty `--out` is refused unless `--resume`
+continues it or `--overwrite` empties it first.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import typer
 from tqdm import tqdm
 
 from prism.pipeline.cli.app import PrismCommand
+from prism.pipeline.cli.options import finite
 from prism.pipeline.errors import InputError
 from prism.train.devices import resolve_device
 from prism.train.config import TrainConfig, load_yaml, merge
@@ -47,7 +53,9 @@ def build_config(
     given = {section: {k: v for k, v in values.items() if v is not None} for section, values in options.items()}
     given.setdefault("data", {})["manifest"] = str(manifest)
     config = merge(config, given, source="command line")
-    return config.validate("command line" if config_file is None else str(config_file))
+    config.validate("command line" if config_file is None else str(config_file))
+    edge_loss_given = options.get("loss", {}).get("edge_loss") is not None
+    return config.check_stages("--edge-loss" if edge_loss_given or config_file is None else str(config_file))
 
 
 def _check_manifest_fits(manifest: Any, config: TrainConfig, stages: list[str]) -> None:
@@ -71,11 +79,37 @@ def _check_manifest_fits(manifest: Any, config: TrainConfig, stages: list[str]) 
                 f"preset {config.run.preset!r} (stage {stage}) needs {', '.join(missing)}, but the manifest has "
                 f"{', '.join(manifest.modalities)}; run `prism-data maps` and `prism-data sample --modalities rgb,edge,lum`",
             )
+        from prism.train.map_record import training_record
+
+        training_record(manifest, needed)  # maps of mixed extractors: refused before anything is written
 
 
-def _check_run_folder(out: Path) -> None:
+def _check_run_folder(out: Path, resume: bool, overwrite: bool) -> None:
+    """A new run needs an empty or absent folder: another run's config, checkpoints and metrics
+    must neither be mixed with this one's nor silently replaced."""
     if out.exists() and not out.is_dir():
         raise InputError(out, "exists and is not a folder; expected a run folder (--out)")
+    if resume and overwrite:
+        raise InputError("--overwrite", "cannot be combined with --resume (one continues the run, the other deletes it)")
+    if resume or not out.is_dir() or not any(out.iterdir()):
+        return
+    if not overwrite:
+        raise InputError(out, "already holds a run; pass --resume to continue it, --overwrite to delete what it "
+                              "holds and start again, or another --out")
+    if not (out / "config.yaml").is_file():
+        raise InputError(out, "--overwrite empties run folders only, and this one holds no config.yaml; "
+                              "choose another --out")
+
+
+def _empty_run_folder(out: Path) -> None:
+    """--overwrite: delete what the run folder holds (checked by _check_run_folder to be a run)."""
+    import shutil
+
+    for entry in out.iterdir():
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry)
+        else:
+            entry.unlink()
 
 
 @app.command(cls=PrismCommand)  # bad options: one `error:` line, as prism-data
@@ -86,18 +120,24 @@ def train(
     stage: Optional[str] = typer.Option(None, help="2, 3 or all (1 = EdgeNet, set by the edgenet preset)."),
     out: Optional[Path] = typer.Option(None, help="Run folder (default runs/<preset>)."),
     resume: bool = typer.Option(False, "--resume", help="Continue from <out>/last.pt exactly."),
-    init: Optional[str] = typer.Option(None, help="monodepth2:FOLDER, resnet:FILE, checkpoint:FILE or dexined:FILE."),
-    val_manifest: Optional[Path] = typer.Option(None, help="Validation manifest (best.pt by its loss)."),
+    overwrite: bool = typer.Option(False, "--overwrite",
+                                   help="Delete what the run folder holds, then start a new run in it."),
+    init: Optional[str] = typer.Option(None, help="monodepth2:FOLDER (mono_640x192: the paper's start), resnet:FILE, "
+                                                  "checkpoint:FILE or dexined:FILE (default: random weights)."),
+    val_manifest: Optional[Path] = typer.Option(None, help="Validation manifest: best-stage<S>.pt per stage, and "
+                                                           "stage 3 starts from best-stage2.pt."),
     epochs: Optional[int] = typer.Option(None, help="Epochs per stage (20)."),
     batch_size: Optional[int] = typer.Option(None, help="Samples per step (12)."),
-    lr: Optional[float] = typer.Option(None, help="Learning rate (1e-4)."),
+    lr: Optional[float] = typer.Option(None, callback=finite, help="Learning rate (1e-4)."),
     size: Optional[int] = typer.Option(None, help="Input side in pixels (default: as stored)."),
     device: Optional[str] = typer.Option(None, help="auto, cpu, cuda or cuda:N."),
     workers: Optional[int] = typer.Option(None, help="DataLoader workers (2)."),
     seed: Optional[int] = typer.Option(None, help="Seed of every generator (0)."),
     max_steps: Optional[int] = typer.Option(None, help="Stop each stage after this many steps."),
-    edge_loss: Optional[str] = typer.Option(None, help="none, stage3 (PoseNet only) or joint (both networks)."),
-    supervised_weight: Optional[float] = typer.Option(None, help="L1 to ground-truth depth (C3VD variant, e.g. 0.5)."),
+    edge_loss: Optional[str] = typer.Option(None, help="stage3 (PoseNet in stage 3; the default), joint (both "
+                                                       "networks) or none (stage 2 runs only)."),
+    supervised_weight: Optional[float] = typer.Option(None, callback=finite,
+                                                      help="L1 to ground-truth depth (C3VD variant, e.g. 0.5)."),
     log_every: Optional[int] = typer.Option(None, help="Steps between log records (10)."),
     precision: Optional[str] = typer.Option(None, help="auto (bf16 on CUDA), bf16 or fp32."),
     compile: Optional[bool] = typer.Option(None, "--compile/--no-compile", help="torch.compile the networks."),
@@ -112,11 +152,12 @@ def train(
     _train(**locals())  # PrismCommand turns a PrismError into one `error:` line and exit code 2
 
 
-def _train(manifest, preset, config_file, stage, out, resume, init, val_manifest, epochs, batch_size, lr, size,
+def _train(manifest, preset, config_file, stage, out, resume, overwrite, init, val_manifest, epochs, batch_size, lr, size,
            device, workers, seed, max_steps, edge_loss, supervised_weight, log_every, precision, compile, flip,
            colour_jitter, tensorboard, image_every) -> None:
     from prism.manifests.schema import load_manifest
-    from prism.train.loop import Trainer, stages_of
+    from prism.train.init import random_init_warning
+    from prism.train.loop import Trainer, TrainingError, stages_of
 
     options = {
         "data": {"val_manifest": str(val_manifest) if val_manifest else None, "size": size, "workers": workers,
@@ -129,7 +170,7 @@ def _train(manifest, preset, config_file, stage, out, resume, init, val_manifest
         "model": {"init": init},
     }
     config = build_config(manifest, preset, config_file, options)
-    _check_run_folder(Path(config.run.out))
+    _check_run_folder(Path(config.run.out), resume, overwrite)
     resolve_device(config.run.device)  # an unknown device or absent CUDA fails before any work
     train_manifest = load_manifest(manifest)
     _check_manifest_fits(train_manifest, config, stages_of(config))
@@ -146,12 +187,22 @@ def _train(manifest, preset, config_file, stage, out, resume, init, val_manifest
     trainer = Trainer(config, train_manifest, val, on_log=on_log)
     if resume:
         trainer.resume_state()  # no or another run's last.pt: the error comes before the progress bar
+    elif overwrite and trainer.dist.is_main and Path(config.run.out).is_dir():
+        _empty_run_folder(Path(config.run.out))  # only now: a refused option above left the old run intact
+    warning = None if resume else random_init_warning(config, init)
+    if warning and trainer.dist.is_main:
+        typer.echo(f"warning: {warning}", err=True)
     # Opened only now and always closed: an error line must not land on a live progress bar.
     # Under torchrun only rank 0 reports (every rank trains).
     is_main = trainer.dist.is_main
     bar = tqdm(unit="step", desc=f"train {config.run.preset}", total=None, disable=not is_main)
     try:
         summary = trainer.run(resume=resume, init=init)
+    except TrainingError as exc:
+        bar.close()
+        # Exit 1, not 2: every input passed its checks; the run failed while training.
+        typer.echo(f"error: {exc}", err=True)
+        raise typer.Exit(TrainingError.exit_code) from None
     finally:
         bar.close()
     if not is_main:
