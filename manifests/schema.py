@@ -23,7 +23,9 @@ intervals) the top-level value is null and every clip entry has its own "frame_o
 
 Sample t of clip c stands for frames t + o for o in the clip's offsets; every such frame
 lies in [0, n_frames). Loading validates the file and, by default, the store it points at:
-schema version, store present, fingerprint equal, every clip, frame and modality present.
+schema version, store present, fingerprint equal, every clip, frame and modality present,
+each clip of the length the file says. Numbers a hand edit can break are checked too: a frame
+too large for int64 is the same "leaves the clip" error as any other, fps must be positive.
 Any problem is one ManifestError naming the file and what is wrong.
 
 Files are deterministic: keys sorted, no timestamps, samples one per line, so the same
@@ -34,6 +36,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -214,18 +217,21 @@ class Manifest:
             raise ManifestError(source, f"samples refer to clip(s) not listed under clips: {_few(unknown)}")
         for clip_id, targets in by_clip.items():
             offsets = self.frame_offsets_for(clip_id)
-            ts = np.asarray(targets, dtype=np.int64)
             n = self.clips[clip_id].n_frames
-            bad = ts[(ts + min(offsets) < 0) | (ts + max(offsets) >= n)]
-            if len(bad):
+            lo, hi = min(offsets), max(offsets)
+            # Python integers, not int64: a frame such as 10**30 in a hand-edited file must be
+            # this one error, not an OverflowError from numpy.
+            bad = [t for t in targets if t + lo < 0 or t + hi >= n]
+            if bad:
                 raise ManifestError(
                     source,
-                    f"clip {clip_id!r}: sample frame {int(bad[0])} with offsets {list(offsets)} "
+                    f"clip {clip_id!r}: sample frame {bad[0]} with offsets {list(offsets)} "
                     f"leaves the clip's {n} frames ({len(bad)} such samples)",
                 )
 
     def check_store(self) -> Store:
-        """Check the store: present, fingerprint equal, every clip complete with every modality.
+        """Check the store: present, fingerprint equal, every clip complete, of the length the file
+        records (`clips[id].n_frames`) and with every modality.
 
         Returns the opened store. Raises ManifestError naming the manifest and the problem.
         """
@@ -252,6 +258,15 @@ class Manifest:
                 "changed",
             )
         opened = {c: store.clip(c) for c in sorted(self.clips)}
+        # The fingerprint hashes the store's lengths, not the file's: an edited n_frames would
+        # otherwise let samples past the clip's end through check().
+        for clip_id, clip in opened.items():
+            if self.clips[clip_id].n_frames != clip.n_frames:
+                raise ManifestError(
+                    source,
+                    f"clips[{clip_id!r}].n_frames is {self.clips[clip_id].n_frames}, but the clip has "
+                    f"{clip.n_frames} frames in the store {self.store_path}; run `prism-data sample` again",
+                )
         for modality in self.modalities:
             lacking = [c for c, clip in opened.items() if not clip.has(modality)]
             if lacking:
@@ -382,8 +397,8 @@ def _clip_entry(entry: Any, path: Path, clip_id: str) -> ClipEntry:
     if K.shape != (3, 3) or not np.isfinite(K).all():
         raise ManifestError(path, f"{where}.K must be a finite 3x3 matrix (pixels of the stored image)")
     fps = entry.get("fps")
-    if fps is not None and (not isinstance(fps, (int, float)) or isinstance(fps, bool)):
-        raise ManifestError(path, f"{where}.fps is {fps!r}; expected a number or null")
+    if fps is not None and not _positive_finite(fps):
+        raise ManifestError(path, f"{where}.fps is {fps!r}; expected a positive frame rate (frames per second) or null")
     offsets = entry.get("frame_offsets")
     return ClipEntry(
         dataset=str(entry["dataset"]),
@@ -392,6 +407,16 @@ def _clip_entry(entry: Any, path: Path, clip_id: str) -> ClipEntry:
         fps=None if fps is None else float(fps),
         frame_offsets=None if offsets is None else _offsets(offsets, path, f"{where}.frame_offsets"),
     )
+
+
+def _positive_finite(value: Any) -> bool:
+    """True for a number > 0 that a float holds (not a bool, NaN, an infinity or an int beyond floats)."""
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        return False
+    try:
+        return math.isfinite(float(value)) and value > 0
+    except OverflowError:  # an int such as 10**400
+        return False
 
 
 # --- writing -------------------------------------------------------------------------------------

@@ -206,3 +206,54 @@ def test_save_removes_temporaries_of_dead_writers_and_keeps_live_ones(tmp_path):
         f.write_text("{")
     _remove_stale_temporaries(target)
     assert not stale.exists() and live.exists() and other.exists()
+
+
+# --- hand-edited numbers (issue 16, section 10) ------------------------------------------------
+
+
+def test_a_frame_index_too_large_for_int64_is_one_clear_error_not_an_overflow(store_path: Path, tmp_path: Path):
+    path = _saved(store_path, tmp_path)
+    _rewrite(path, lambda d: d["samples"].append(["b", 10**30]))
+    _one_clear_error(path, "clip 'b'", f"sample frame {10**30}", "leaves the clip's 9 frames", reason="invalid")
+    # The same with the store left alone (what `prism-data inspect` reads first).
+    with pytest.raises(ManifestError, match="leaves the clip's 9 frames"):
+        load_manifest(path, check_store=False)
+
+
+def test_an_offset_too_large_for_int64_is_one_clear_error(store_path: Path, tmp_path: Path):
+    path = _saved(store_path, tmp_path)
+    _rewrite(path, lambda d: d.update(frame_offsets=[-(10**30), 0, 2]))
+    _one_clear_error(path, "clip 'a'", "leaves the clip's 12 frames")
+
+
+@pytest.mark.parametrize("fps", [-1, 0, -0.5, True, "25", 10**400])
+def test_a_frame_rate_that_is_not_positive_is_refused_naming_the_field(store_path: Path, tmp_path: Path, fps):
+    path = _saved(store_path, tmp_path)
+    _rewrite(path, lambda d: d["clips"]["a"].update(fps=fps))
+    _one_clear_error(path, "clips['a'].fps is", "expected a positive frame rate")
+
+
+def test_a_non_finite_frame_rate_is_refused(store_path: Path, tmp_path: Path):
+    path = _saved(store_path, tmp_path)
+    # json.dumps writes NaN and Infinity, which json.loads reads back as floats.
+    for fps in (float("nan"), float("inf")):
+        _rewrite(path, lambda d: d["clips"]["a"].update(fps=fps))
+        _one_clear_error(path, "clips['a'].fps is", "expected a positive frame rate")
+
+
+def test_a_null_frame_rate_still_loads(store_path: Path, tmp_path: Path):
+    path = _saved(store_path, tmp_path)
+    _rewrite(path, lambda d: d["clips"]["a"].update(fps=None))
+    assert load_manifest(path).clips["a"].fps is None
+
+
+def test_n_frames_beyond_the_stores_clip_is_refused_naming_the_field(store_path: Path, tmp_path: Path):
+    path = _saved(store_path, tmp_path)
+
+    def longer(doc):  # n_frames edited and a sample past the stored clip's end, which check() alone accepts
+        doc["clips"]["b"]["n_frames"] = 100000
+        doc["samples"].append(["b", 5000])
+
+    _rewrite(path, longer)
+    assert load_manifest(path, check_store=False).clips["b"].n_frames == 100000
+    _one_clear_error(path, "clips['b'].n_frames is 100000", "has 9 frames in the store", reason="invalid")
