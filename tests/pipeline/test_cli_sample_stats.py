@@ -85,3 +85,71 @@ def test_stats_on_a_missing_store_or_with_a_bad_plot_name_is_a_clear_error(tmp_p
     make_store(tmp_path / "s.zarr", {"a": 5})
     bad = runner.invoke(app, ["stats", "--store", str(tmp_path / "s.zarr"), "--plot", str(tmp_path / "m.jpg")])
     assert bad.exit_code == 2 and "PNG" in bad.output
+
+
+# --- official splits (issue 16, section 1) ------------------------------------------------------
+
+
+@pytest.fixture
+def split_store(tmp_path: Path) -> Path:
+    """C3VD clips named after the paper's test, train and val sequences, SegCol clips recording
+    train/valid, and Hyper-Kvasir-like videos without a split."""
+    path = tmp_path / "splits.zarr"
+    make_store(path, {"c3vd_cecum_t4_b": 40, "c3vd_cecum_t1_a": 30, "c3vd_trans_t4_a": 30}, dataset="c3vd")
+    make_store(path, {"Seq_011_100": 20}, dataset="segcol", attrs={"split": "valid"})
+    make_store(path, {"Seq_003_35920": 20}, dataset="segcol", attrs={"split": "train"})
+    make_store(path, {f"h{i}": 20 for i in range(6)}, dataset="hyperkvasir")
+    return path
+
+
+def _sample(store: Path, out: Path, *extra: str):
+    result = runner.invoke(app, ["sample", "--store", str(store), "--interval", "1", "--out", str(out), *extra])
+    assert result.exit_code == 0, result.output
+    return result, load_manifest(out)
+
+
+@pytest.mark.parametrize("scheme", ["video", "prism", "dataset"])
+def test_official_test_and_valid_clips_stay_in_their_split_under_every_scheme(split_store: Path, tmp_path: Path, scheme):
+    owner: dict[str, set[str]] = {}
+    for split in ("train", "val", "test"):
+        _, manifest = _sample(split_store, tmp_path / f"{split}.json", "--scheme", scheme, "--split", split)
+        for clip_id in manifest.clips:
+            owner.setdefault(clip_id, set()).add(split)
+        assert manifest.created_with["options"]["allow_test_clips_in_train"] is False
+    assert owner["c3vd_cecum_t4_b"] == {"test"}
+    assert owner["c3vd_trans_t4_a"] == {"val"}
+    assert owner["c3vd_cecum_t1_a"] == {"train"}
+    assert owner["Seq_011_100"] == {"val"} and owner["Seq_003_35920"] == {"train"}
+
+
+def test_the_default_sample_keeps_c3vds_test_sequence_out_of_train(split_store: Path, tmp_path: Path):
+    # The issue's case: `prism-data sample --interval 10` put c3vd cecum_t4_b into train.
+    result = runner.invoke(app, ["sample", "--store", str(split_store), "--interval", "10", "--dataset", "c3vd",
+                                 "--out", str(tmp_path / "train.json")])
+    assert result.exit_code == 0, result.output
+    assert set(load_manifest(tmp_path / "train.json").clips) == {"c3vd_cecum_t1_a"}
+
+
+def test_allow_test_clips_in_train_lets_the_scheme_place_them_and_the_manifest_records_it(split_store: Path, tmp_path: Path):
+    result, manifest = _sample(split_store, tmp_path / "train.json", "--dataset", "c3vd", "--allow-test-clips-in-train")
+    # Of C3VD only cecum_t4_b is left to the video hash, and one video goes to train.
+    assert set(manifest.clips) == {"c3vd_cecum_t1_a", "c3vd_cecum_t4_b"}
+    assert manifest.created_with["options"]["allow_test_clips_in_train"] is True
+    rule = "official split (2 clips); video hash, seed 0 for 1 clip of its official test split (--allow-test-clips-in-train)"
+    assert manifest.created_with["split_rules"] == {"c3vd": rule}
+    assert f"split of c3vd: {rule}" in result.output
+
+
+def test_the_summary_says_per_dataset_which_rule_gave_its_split(split_store: Path, tmp_path: Path):
+    result, manifest = _sample(split_store, tmp_path / "all.json", "--split", "all", "--seed", "3")
+    lines = [line for line in result.output.splitlines() if line.startswith("split of ")]
+    assert lines == [
+        "split of c3vd: official split (3 clips)",
+        "split of hyperkvasir: video hash, seed 3 (6 clips without an official split)",
+        "split of segcol: official split (2 clips)",
+    ]
+    assert manifest.created_with["split_rules"] == {line[9:].split(": ")[0]: line.split(": ", 1)[1] for line in lines}
+    prism, _ = _sample(split_store, tmp_path / "prism.json", "--scheme", "prism", "--dataset", "hyperkvasir")
+    assert [line for line in prism.output.splitlines() if line.startswith("split of ")] == [
+        "split of hyperkvasir: prism frame-level rule (6 clips without an official split)"
+    ]

@@ -197,3 +197,90 @@ def test_all_is_the_union_of_the_three_splits_and_unknown_schemes_are_rejected()
         assign_splits(clips, "random")
     with pytest.raises(InputError, match="--split"):
         assignment.for_split("holdout")
+
+
+# --- official splits under every scheme (issue 16, section 1) -------------------------------------
+
+
+def _with_official_splits() -> list[ClipInfo]:
+    """C3VD's test cecum_t4_b and train cecum_t1_a by name, SegCol's recorded train/valid, and
+    enough Hyper-Kvasir-like videos without a split for the video hash to fill all three splits."""
+    return [
+        _clip("c3vd_cecum_t4_b", 40, "c3vd"),
+        _clip("c3vd_cecum_t1_a", 30, "c3vd"),
+        _clip("segcol_Seq_011_100", 20, "segcol", split="valid"),
+        _clip("segcol_Seq_003_35920", 20, "segcol", split="train"),
+    ] + [_clip(f"hk{i}", 30) for i in range(10)]
+
+
+def _split_of_clips(assignment) -> dict[str, set[str]]:
+    owner: dict[str, set[str]] = {}
+    for split, parts in assignment.parts.items():
+        for clip_id in parts:
+            owner.setdefault(clip_id, set()).add(split)
+    return owner
+
+
+@pytest.mark.parametrize("scheme", ["video", "prism", "dataset"])
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_official_splits_hold_under_every_scheme_and_seed(scheme, seed):
+    clips = _with_official_splits()
+    owner = _split_of_clips(assign_splits(clips, scheme, seed=seed))
+    assert owner["c3vd_cecum_t4_b"] == {"test"}
+    assert owner["c3vd_cecum_t1_a"] == {"train"}
+    assert owner["segcol_Seq_011_100"] == {"val"}
+    assert owner["segcol_Seq_003_35920"] == {"train"}
+    if scheme != "dataset":  # the scheme's own rule still places the clips without a split
+        assert {s for c in clips if c.dataset == "hyperkvasir" for s in owner[c.clip_id]} == {"train", "val", "test"}
+
+
+def test_a_c3vd_test_sequence_keeps_its_split_whole_under_prism():
+    # The prism rule cuts by frame position; an official test clip must not lend frames to train.
+    assignment = assign_splits(_with_official_splits(), "prism")
+    part = assignment.parts["test"]["c3vd_cecum_t4_b"]
+    assert part.frames.tolist() == list(range(40)) and part.extent == 40
+
+
+def test_the_video_hash_would_have_put_the_test_sequence_elsewhere():
+    # The same clips without their official split: the hash sends cecum_t4_b out of test for some
+    # seed, which is what the rule above prevents (else the test would pin nothing).
+    clips = [_clip(c.clip_id, c.n_frames, "videos") if c.dataset == "c3vd" else c for c in _with_official_splits()]
+    owners = [_split_of_clips(assign_splits(clips, "video", seed=seed))["c3vd_cecum_t4_b"] for seed in range(4)]
+    assert any(o != {"test"} for o in owners)
+
+
+@pytest.mark.parametrize("scheme", ["video", "prism"])
+def test_allow_test_clips_in_train_lets_the_scheme_place_official_test_clips_only(scheme):
+    clips = _with_official_splits()
+    placed = set()
+    for seed in range(6):
+        assignment = assign_splits(clips, scheme, seed=seed, allow_test_clips_in_train=True)
+        owner = _split_of_clips(assignment)
+        placed |= owner["c3vd_cecum_t4_b"]
+        # Official train and val clips keep theirs.
+        assert owner["c3vd_cecum_t1_a"] == {"train"} and owner["segcol_Seq_011_100"] == {"val"}
+        assert "1 clip of its official test split (--allow-test-clips-in-train)" in assignment.rules["c3vd"]
+    assert "train" in placed
+
+
+def test_allow_test_clips_in_train_changes_nothing_under_the_dataset_scheme():
+    assignment = assign_splits(_with_official_splits(), "dataset", allow_test_clips_in_train=True)
+    assert _split_of_clips(assignment)["c3vd_cecum_t4_b"] == {"test"}
+
+
+def test_rules_say_per_dataset_which_rule_gave_its_split():
+    video = assign_splits(_with_official_splits(), "video", seed=5)
+    assert video.rules == {
+        "c3vd": "official split (2 clips)",
+        "hyperkvasir": "video hash, seed 5 (10 clips without an official split)",
+        "segcol": "official split (2 clips)",
+    }
+    prism = assign_splits(_with_official_splits() + [_clip("c3vd_x", 10, "c3vd")], "prism")
+    assert prism.rules["c3vd"] == "official split (2 clips); prism frame-level rule (1 clip without an official split)"
+    dataset = assign_splits(_with_official_splits(), "dataset")
+    assert dataset.rules["hyperkvasir"] == "none recorded (10 clips left out)"
+    assert dataset.rules["c3vd"] == "official split (2 clips)"
+    allowed = assign_splits(_with_official_splits(), "video", allow_test_clips_in_train=True)
+    assert allowed.rules["c3vd"] == (
+        "official split (1 clip); video hash, seed 0 for 1 clip of its official test split (--allow-test-clips-in-train)"
+    )
