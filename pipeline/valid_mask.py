@@ -159,15 +159,22 @@ class ValidMaskAccumulator:
         cv2.fillConvexPoly(field, hull, 1)
         return field
 
-    def _thin(self, candidates: np.ndarray) -> np.ndarray:
-        """`candidates` (H, W bool) less the regions that contain a disc of `text_max_thickness`
-        of the image (blobs, not strokes), with the fragments beside them: a highlight is static
-        only in parts, and its thinner pieces belong to the same blob."""
+    def _thin(self, candidates: np.ndarray, region: np.ndarray) -> np.ndarray:
+        """`candidates` (H, W bool, static and text-like) less those beside a part of `region`
+        (H, W bool, text-like whether static or not) that holds a disc of `text_max_thickness`
+        of the image: blobs, not strokes.
+
+        The breadth is measured on `region`, not on the candidates: a highlight (or a pale fold
+        under the light) is static only in parts while the scope moves slowly, in strips whose
+        width depends on the motion and on where the pixel grid samples them (on a real C3VD
+        frame at 80-288 px the static strips held a disc at some sizes only, so 3-9% of the
+        frame was boxed out as text at the others), whereas the bright colourless region they
+        belong to is broad at every size. Text is strokes in both."""
         h, w = candidates.shape
         side = max(3, 2 * int(round(self.rules.text_max_thickness * min(h, w) / 2)) + 1)
         disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (side, side))
         mask = candidates.astype(np.uint8)
-        cores = cv2.morphologyEx(mask, cv2.MORPH_OPEN, disc)
+        cores = cv2.morphologyEx((region | candidates).astype(np.uint8), cv2.MORPH_OPEN, disc)
         if not cores.any():
             return candidates
         # Regions are taken within a disc's reach of each other, so letters of a line of text
@@ -183,7 +190,7 @@ class ValidMaskAccumulator:
         value = np.maximum(np.maximum(red, green), blue)
         saturation = value - np.minimum(np.minimum(red, green), blue)
         textish = (saturation <= r.text_max_saturation) & (value >= r.text_min_value)
-        text = self._thin(static & textish)
+        text = self._thin(static & textish, textish)
         overlay = ((static & greenish) | text).astype(np.uint8)
         overlay = cv2.dilate(overlay, np.ones((3, 3), np.uint8))
         h, w = overlay.shape

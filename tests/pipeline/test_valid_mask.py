@@ -76,6 +76,28 @@ def test_a_broad_saturated_highlight_that_stays_put_is_scene_not_text():
     assert not valid[text].any() and not valid[inset].any()
 
 
+def test_a_pale_band_static_only_in_thin_strips_is_scene_not_text():
+    """A broad pale band (bright, colourless) whose shading moves everywhere but in strips 3 px
+    wide, as a pale fold under the light does while the scope moves slowly: the static strips
+    alone are as thin as text, but the band they lie in is broad, so all of it stays valid.
+    (Judged on the strips alone, they and their bounding box were masked as text.)"""
+    frames, field, inset, text = _clip(20)
+    band = np.zeros((SIZE, SIZE), np.uint8)
+    cv2.ellipse(band, (62, 60), (16, 9), 20, 0, 360, 1, -1)
+    band = band.astype(bool)
+    strips = band & (np.arange(SIZE)[None, :] % 8 < 3)
+    assert not (band & (inset | text)).any()
+    yy, xx = np.mgrid[:SIZE, :SIZE]
+    for i, frame in enumerate(frames):
+        level = (215 + 25 * np.sin(0.5 * (xx + 2 * i) + 0.3 * yy)).astype(np.uint8)  # shading that moves
+        frame[band] = np.stack([level + 8, level, level - 4], axis=-1)[band]
+        frame[strips] = (250, 246, 242)
+    valid, info = _mask(frames)
+    assert info["overlays"] == "detected"
+    assert valid[cv2.erode(band.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)].all()
+    assert not valid[text].any() and not valid[inset].any()
+
+
 def test_geometric_validity_is_applied():
     frames, field, _, _ = _clip(12)
     geometric = np.ones((SIZE, SIZE), np.uint8)
