@@ -43,8 +43,13 @@ MACHINE_ATTRS = ("source", "source_stat")
 #: bytes and codec metadata only; every array and attribute read back was the previous code's.
 #: Video frames are now resampled as YUV planes and converted after (`FramePlan.rgb_from_yuv`),
 #: which changes the videos' rgb values (mean 1.6 grey levels at this tiny size, closer to an
-#: exact conversion: tests/pipeline/test_frames.py) and so their valid masks' statistics.
-PINNED_DIGEST = "72eac942c9bead8808abc50b9889022e3c6f999cc1352bf8679abce8ccb0cc80"
+#: exact conversion: tests/pipeline/test_frames.py) and so their valid masks' statistics
+#: (72eac942c9bead88...). C3VD's camera then took the renderer's stretch matrix, [[c, e], [d, 1]]
+#: (4d28814): the synthetic C3VD frames are rendered through that camera and ingest undistorts
+#: with it, so the C3VD clip's rgb, depth, occlusion and valid shards changed, and its `camera`
+#: attribute gained `stretch_order`. With `C3VD_CAMERA` set back to row-major, only that
+#: attribute differed from 72eac942...; the Hyper-Kvasir and SegCol clips' files are unchanged.
+PINNED_DIGEST = "f03b88623392c0a992971fef2aab4e7364541e8723866ec4a859a963aaa3759f"
 PINNED_VERSIONS = {"av": "18.1.1", "cv2": "5.1.0", "numpy": "2.4.6", "zarr": "3.1.6", "numcodecs": "0.16.6"}
 
 
