@@ -155,6 +155,7 @@ def train(
 def _train(manifest, preset, config_file, stage, out, resume, overwrite, init, val_manifest, epochs, batch_size, lr, size,
            device, workers, seed, max_steps, edge_loss, supervised_weight, log_every, precision, compile, flip,
            colour_jitter, tensorboard, image_every) -> None:
+    from prism.manifests.official import check_test_clips, warning_for_test_clips
     from prism.manifests.schema import load_manifest
     from prism.train.init import random_init_warning
     from prism.train.loop import Trainer, TrainingError, stages_of
@@ -175,6 +176,10 @@ def _train(manifest, preset, config_file, stage, out, resume, overwrite, init, v
     train_manifest = load_manifest(manifest)
     _check_manifest_fits(train_manifest, config, stages_of(config))
     val = load_manifest(val_manifest) if val_manifest else None
+    # Official test clips (C3VD's test sequences, ...) train only where the manifest records
+    # `prism-data sample --allow-test-clips-in-train`; refused here, before anything is written.
+    roles = {"train": train_manifest, "val": val}
+    test_clips = {role: (m, check_test_clips(m, role)) for role, m in roles.items() if m is not None}
     seen: dict[str, int] = {}
 
     def on_log(record: dict[str, Any]) -> None:
@@ -192,6 +197,9 @@ def _train(manifest, preset, config_file, stage, out, resume, overwrite, init, v
     warning = None if resume else random_init_warning(config, init)
     if warning and trainer.dist.is_main:
         typer.echo(f"warning: {warning}", err=True)
+    for role, (used, clips) in test_clips.items():
+        if clips and trainer.dist.is_main:
+            typer.echo(f"warning: {warning_for_test_clips(used, clips, role)}", err=True)
     # Opened only now and always closed: an error line must not land on a live progress bar.
     # Under torchrun only rank 0 reports (every rank trains).
     is_main = trainer.dist.is_main
