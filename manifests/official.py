@@ -93,22 +93,21 @@ def warning_for_test_clips(manifest: Manifest, clips: list[str], role: str = "tr
 
 
 def record_of_test_clips(manifests: Mapping[str, Manifest | None]) -> dict[str, Any]:
-    """What a run records about the official test clips it uses, for config.yaml and checkpoints.
+    """What a run records about the official test clips it uses (its record's "official_test_clips").
 
     Args:
         manifests: role ("train", "val") -> the manifest of that role, or None when absent.
     Returns:
-        {"official_test_clips": {role: [sorted clip ids]}, "allowed_by": "<the record they
-        trained on>"}; the roles without such clips are left out, and "allowed_by" with them
-        when no role has any. Refusing them is `check_test_clips`'s job; this only describes.
+        {role: [sorted clip ids], ..., "allowed_by": "prism-data sample --allow-test-clips-in-train"}
+        for the roles holding official test clips; {} when none does. Refusing them is
+        `check_test_clips`'s job; this only describes.
     """
-    used = {}
+    record: dict[str, Any] = {}
     for role, manifest in sorted(manifests.items()):
         clips = official_test_clips(manifest) if manifest is not None else []
         if clips:
-            used[role] = clips
-    record: dict[str, Any] = {"official_test_clips": used}
-    if used:
+            record[role] = clips
+    if record:
         record["allowed_by"] = f"prism-data sample {ALLOW_FLAG}"
     return record
 

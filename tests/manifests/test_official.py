@@ -84,8 +84,8 @@ def test_the_record_allows_them_and_the_warning_and_record_name_them(store_path:
     assert f"allowed by its {ALLOW_FLAG} record" in line and "\n" not in line
     clean = _sampled(store_path, tmp_path, "clean.json", split="train")
     assert record_of_test_clips({"train": manifest, "val": clean}) == {
-        "official_test_clips": {"train": held}, "allowed_by": f"prism-data sample {ALLOW_FLAG}"}
-    assert record_of_test_clips({"train": clean, "val": None}) == {"official_test_clips": {}}
+        "train": held, "allowed_by": f"prism-data sample {ALLOW_FLAG}"}
+    assert record_of_test_clips({"train": clean, "val": None}) == {}
 
 
 def test_a_record_that_is_not_true_allows_nothing(store_path: Path, tmp_path: Path):
