@@ -25,15 +25,19 @@ import cv2
 import numpy as np
 
 from prism.pipeline.errors import InputError
+from prism.pipeline.zarr_metadata import write_atomic
 from prism.train import metrics, plots, tables, trajectory_io
 from prism.train.evaluate import ClipEvaluation, ClipSpec, EvalResult, FrameBatch
 
-__all__ = ["DEFAULT_STRIPS", "json_safe", "safe_name", "strip_frames", "RunWriter", "run_markdown", "write_json"]
+__all__ = ["DEFAULT_STRIPS", "RESULT_FILES", "json_safe", "safe_name", "strip_frames", "RunWriter", "run_markdown",
+           "write_json", "write_text_atomic"]
 
 log = logging.getLogger(__name__)
 
 #: Frames per clip that get an RGB | prediction | ground truth strip.
 DEFAULT_STRIPS = 8
+#: The files that say a run is finished, in the order they are written (metrics.json last).
+RESULT_FILES = ("metrics.md", "metrics.json")
 _UNSAFE = re.compile(r"[^A-Za-z0-9_.-]+")
 
 
@@ -52,8 +56,15 @@ def json_safe(x: Any) -> Any:
     return x
 
 
+def write_text_atomic(path: Path, text: str) -> None:
+    """Write `path` whole or not at all (a temporary file in the same folder, then `os.replace`):
+    a run killed while writing leaves the earlier file or none, never a truncated one."""
+    write_atomic(Path(path), text.encode("utf-8"))
+
+
 def write_json(path: Path, doc: Mapping[str, Any]) -> None:
-    Path(path).write_text(json.dumps(json_safe(doc), indent=2, ensure_ascii=False) + "\n", encoding="utf-8")
+    """`doc` as JSON (NaN as null), written atomically (`write_text_atomic`)."""
+    write_text_atomic(path, json.dumps(json_safe(doc), indent=2, ensure_ascii=False) + "\n")
 
 
 def safe_name(clip_id: str) -> str:
@@ -93,6 +104,8 @@ class RunWriter:
             (self.out / "depth").mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise InputError(self.out, f"cannot create the output folder ({exc.strerror or exc})") from None
+        for name in RESULT_FILES:  # an earlier run's results must not sit beside this run's pictures
+            (self.out / name).unlink(missing_ok=True)
         self._strips = {s.clip_id: strip_frames(s.frames, strips) for s in specs}
         self.files: list[Path] = []
 
@@ -140,10 +153,11 @@ class RunWriter:
         _imwrite(self.out / f"trajectory_{name}.png", image)
 
     def finish(self, result: EvalResult) -> dict:
-        """metrics.json and metrics.md; returns the metrics document."""
+        """metrics.md, then metrics.json (the mark of a finished run), each atomically; returns the
+        metrics document."""
         doc = json_safe(result.to_json())
+        write_text_atomic(self.out / "metrics.md", run_markdown(doc))
         write_json(self.out / "metrics.json", doc)
-        (self.out / "metrics.md").write_text(run_markdown(doc), encoding="utf-8")
         return doc
 
 
@@ -171,6 +185,10 @@ def run_markdown(doc: Mapping[str, Any]) -> str:
     inputs = doc.get("inputs", {})
     if inputs.get("manifest"):
         lines.append(f"- test data: `{inputs['manifest']}`")
+    maps = inputs.get("maps")
+    if isinstance(maps, Mapping) and maps.get("problems"):
+        lines.append(f"- **maps not of the kind the model was trained on** (--allow-other-maps): "
+                     f"{'; '.join(maps['problems'])}")
     scaling = depth["scaling"]
     scaling_text = "median scaling per frame" if scaling == "median" else (
         "no scaling" if scaling == "none" else f"fixed scale {scaling}")

@@ -26,7 +26,8 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 from prism.pipeline.errors import InputError
 
 __all__ = ["RECORD_KEY", "ALLOW_FLAG", "MAP_OPTIONS", "provenance", "clip_provenance", "describe", "differences",
-           "maps_options", "training_record", "MapsCheck", "check_maps", "store_maps"]
+           "extractor_kind", "extractor_spec", "maps_options", "training_record", "MapsCheck", "check_maps",
+           "store_maps"]
 
 #: The checkpoint payload's key.
 RECORD_KEY = "maps"
@@ -70,20 +71,31 @@ def describe(prov: Mapping[str, Any] | None) -> str:
     return str(prov["extractor"]) + (f" ({'; '.join(parts)})" if parts else "")
 
 
+def extractor_kind(prov: Mapping[str, Any] | None) -> str | None:
+    """"classical", "dexined" or "lumnet": the extractor family of a provenance, None when unknown."""
+    kind = str((prov or {}).get("extractor") or "").split("/")[0]
+    if kind.startswith("classical"):
+        return "classical"
+    return kind if kind in ("dexined", "lumnet") else None
+
+
+def extractor_spec(prov: Mapping[str, Any] | None) -> str:
+    """The `--edges` / `--lum` value (as `prism-data maps` and `prism-eval predict` take it) of the
+    extractor that made `prov`: `classical`, `dexined:/w/10_model.pth`, `lumnet:/w/shades/`, or
+    `SPEC` when the store does not say."""
+    kind = extractor_kind(prov)
+    if kind in ("dexined", "lumnet"):
+        return f"{kind}:{(prov or {}).get('weights') or ('WEIGHTS.pth' if kind == 'dexined' else 'FOLDER')}"
+    return kind or "SPEC"
+
+
 def maps_options(name: str, prov: Mapping[str, Any] | None) -> str:
     """The `prism-data maps` options that make map `name` as `prov` was made, e.g.
     `--edges dexined:/w/10_model.pth --edge-output fused`."""
-    option = MAP_OPTIONS.get(name, f"--{name}")
-    extractor = str((prov or {}).get("extractor") or "")
-    kind = extractor.split("/")[0]
-    if kind.startswith("classical"):
-        return f"{option} classical"
-    if kind in ("dexined", "lumnet"):
-        weights = (prov or {}).get("weights") or ("WEIGHTS.pth" if kind == "dexined" else "FOLDER")
-        text = f"{option} {kind}:{weights}"
-        output = ((prov or {}).get("parameters") or {}).get("output")
-        return text + (f" --edge-output {output}" if kind == "dexined" and output and output != "mean" else "")
-    return f"{option} SPEC"
+    text = f"{MAP_OPTIONS.get(name, f'--{name}')} {extractor_spec(prov)}"
+    output = ((prov or {}).get("parameters") or {}).get("output")
+    fused = extractor_kind(prov) == "dexined" and output not in (None, "mean")
+    return text + (f" --edge-output {output}" if fused else "")
 
 
 def differences(expected: Mapping[str, Any], found: Mapping[str, Any]) -> list[str]:

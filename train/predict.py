@@ -5,8 +5,11 @@ Sources: a clip of a store (`--store STORE --clip ID`), a raw video (`--video FI
 file names). A video or an image folder goes through exactly what `prism-data ingest` does
 (centre-square crop, undistortion with the camera when given, area-resize to the stored size,
 valid mask from the clip's own frames) into a temporary store, and the maps the checkpoint's
-config takes (edge, lum) are computed as `prism-data maps` does (classical extractors by
-default, or learned ones with weights); then the stored clip is predicted.
+config takes (edge, lum) are computed as `prism-data maps` does, by default with the extractor
+that made the checkpoint's training maps (its record, prism.train.map_record: classical, or
+DexiNed / LumNet from the recorded weights, checked by sha256); then the stored clip is
+predicted. Maps of another kind than the training maps (a stored clip's, or a given
+`--edges` / `--lum`) are refused unless `--allow-other-maps`, which predict.json records.
 
 Output folder:
 
@@ -36,7 +39,7 @@ import shutil
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import cv2
 import numpy as np
@@ -45,12 +48,13 @@ from prism.datasets.source import ClipSource, SourceFrame, SourceInfo, VideoClip
 from prism.pipeline.errors import InputError, PrismError
 from prism.pipeline.store import COMPLETE, Store
 from prism.pipeline.video_writer import VideoWriter  # libx264 CRF 18, else MPEG-4 q 2; odd sides padded
-from prism.train import plots, trajectory_io
+from prism.train import map_record, plots, trajectory_io
 from prism.train.eval_report import write_json
 from prism.train.evaluate import ClipSpec, Predictor, chain_poses, check_clip_inputs, predict_batches
 
 __all__ = ["PREDICT_SCHEMA", "IMAGE_EXTENSIONS", "DEPTH_PNG_MAX", "ImageFolderSource", "VideoWriter",
-           "PredictOptions", "PredictSummary", "depth_to_png16", "stage_source", "open_clip", "predict_store_clip",
+           "PredictOptions", "PredictSummary", "depth_to_png16", "stage_source", "checkpoint_spec",
+           "choose_extractors", "open_clip", "predict_store_clip",
            "video_source", "image_source", "temporary_store"]
 
 log = logging.getLogger(__name__)
@@ -111,13 +115,10 @@ class ImageFolderSource(ClipSource):
 def stage_source(
     source: ClipSource,
     work_store: Path,
-    predictor: Predictor,
+    extractors: Sequence[Any],
     *,
     size: int,
     camera: Any = None,
-    edges: str = "classical",
-    lum: str = "classical",
-    device: str = "cpu",
     on_frames: Callable[[int], None] | None = None,
 ) -> tuple[Store, str]:
     """Ingest `source` into `work_store` as `prism-data ingest` would, then compute its maps.
@@ -125,28 +126,111 @@ def stage_source(
     Args:
         source: a video or image-folder clip.
         work_store: a store folder to create (temporary).
-        predictor: decides which maps are computed (its depth_maps and pose_maps).
+        extractors: the map extractors to run (`choose_extractors`: the checkpoint's by default).
         size: side of the stored frames (the network's input size).
         camera: the source camera (undistortion), or None to crop and resize only.
-        edges, lum: extractor specs as for `prism-data maps` (`classical`, `dexined:W`, `lumnet:W`).
-        device: where learned extractors run.
     Returns:
         (the opened store, the clip id).
     """
     from prism.pipeline.ingest import IngestOptions, ingest_clip
-    from prism.pipeline.maps.run import MapsRequest, build_extractors, maps_for_clip
+    from prism.pipeline.maps.run import maps_for_clip
 
     options = IngestOptions(size=size, camera=camera.to_dict() if camera is not None else None)
     result = ingest_clip(work_store, source, options, progress=on_frames)
     if result.status != "ingested":
         raise PrismError(result.message or f"{source.path}: could not be read")
-    store = Store(work_store, mode="a")
-    needed = set(predictor.depth_maps) | set(predictor.pose_maps)
-    if needed:
-        request = MapsRequest(edges=edges if "edge" in needed else None, lum=lum if "lum" in needed else None,
-                              device=device)
-        maps_for_clip(store, source.clip_id, build_extractors(request), batch_size=8, overwrite=False)
+    if extractors:
+        maps_for_clip(Store(work_store, mode="a"), source.clip_id, list(extractors), batch_size=8, overwrite=False)
     return Store(work_store), source.clip_id
+
+
+def _weights_sha256(kind: str, weights: Path) -> str:
+    """The sha256 `prism-data maps` records for a learned extractor's weights (file or folder)."""
+    from prism.pipeline.maps.extractors import file_sha256
+    from prism.pipeline.maps.learned import files_sha256, shades_files
+
+    return files_sha256(shades_files(weights))[0] if kind == "lumnet" else file_sha256(weights)
+
+
+def checkpoint_spec(checkpoint: str, name: str, trained: Mapping[str, Any]) -> str:
+    """The `--edges` / `--lum` value that makes map `name` as the checkpoint's training maps were made.
+
+    Raises:
+        InputError: a learned extractor whose recorded weights are gone or changed (sha256), or
+            one that cannot be run here: naming the weights and the option to pass.
+    """
+    option = map_record.MAP_OPTIONS[name]
+    kind = map_record.extractor_kind(trained)
+    if kind == "classical":
+        return "classical"
+    expected = str(trained.get("weights_sha256") or "")
+    weights = trained.get("weights")
+    if kind is None or not weights:
+        raise InputError(checkpoint, f"was trained on {name!r} maps made by {map_record.describe(trained)}, which "
+                                     f"prism-eval predict cannot make; pass {option} SPEC and {map_record.ALLOW_FLAG}")
+    weights = Path(weights)
+    if not weights.exists():
+        raise InputError(weights, f"not found: {checkpoint} was trained on {name!r} maps made with these weights "
+                                  f"(sha256 {expected[:12]}); pass {option} {kind}:PATH to a copy of them (or another "
+                                  f"extractor and {map_record.ALLOW_FLAG})")
+    found = _weights_sha256(kind, weights)
+    if found != expected:
+        raise InputError(weights, f"has sha256 {found[:12]}, but {checkpoint} was trained on {name!r} maps made with "
+                                  f"weights of sha256 {expected[:12]}; pass {option} {kind}:PATH to those weights (or "
+                                  f"other ones and {map_record.ALLOW_FLAG})")
+    return f"{kind}:{weights}"
+
+
+def choose_extractors(
+    predictor: Any,
+    given: Mapping[str, str | None],
+    allow_other: bool,
+    source: str,
+    device: str = "cpu",
+) -> tuple[list[Any], map_record.MapsCheck]:
+    """The extractors that make a new source's maps, and their check against the training maps.
+
+    By default (`given[name]` None) each map is made as the checkpoint's training maps were
+    (its record: the classical extractor, or DexiNed / LumNet from the recorded weights, checked
+    by sha256); a checkpoint without a record falls back to classical maps, which the check then
+    refuses without `allow_other`. A given spec (`classical`, `dexined:W`, `lumnet:W`) of
+    another kind is refused unless `allow_other`.
+
+    Args:
+        predictor: a CheckpointPredictor (`required_maps`, `maps_record`, `source`).
+        given: {"edge": the --edges value or None, "lum": the --lum value or None}.
+        allow_other: the user's --allow-other-maps.
+        source: the video or image folder (named in messages).
+        device: where learned extractors run.
+    Raises:
+        InputError: see `checkpoint_spec` and `prism.train.map_record.check_maps`.
+    """
+    from prism.pipeline.maps.run import MapsRequest, build_extractors
+
+    names = [n for n in predictor.required_maps() if n in map_record.MAP_OPTIONS]
+    record = predictor.maps_record
+    trained = {name: (record or {}).get(name) for name in names}
+    specs = {}
+    for name in names:
+        runnable = map_record.extractor_kind(trained[name]) is not None
+        specs[name] = given.get(name) or (checkpoint_spec(predictor.source, name, trained[name]) if runnable
+                                          else "classical")
+    output = ((trained.get("edge") or {}).get("parameters") or {}).get("output") or "mean"
+    request = MapsRequest(edges=specs.get("edge"), lum=specs.get("lum"), device=device,
+                          edge_output=output if output in ("mean", "fused") else "mean")
+    extractors = build_extractors(request)
+    labels = {name: f"{source} with {map_record.MAP_OPTIONS[name]} {spec}" for name, spec in specs.items()}
+    used = {e.map_name: {labels[e.map_name]: map_record.provenance(e.info)} for e in extractors}
+
+    def fix(name: str, prov: Mapping[str, Any]) -> str:
+        default = map_record.extractor_spec(prov)
+        if given.get(name) and map_record.extractor_kind(prov) is not None:
+            return f"leave {map_record.MAP_OPTIONS[name]} out to make them as its training maps were ({default})"
+        return "this version of prism makes no maps of that kind"
+
+    check = map_record.check_maps(predictor.source, record, names, used, allow_other, where=lambda label: label,
+                                  fix=fix)
+    return extractors, check
 
 
 def video_source(path: Path, camera: Any = None) -> VideoClipSource:
@@ -221,6 +305,7 @@ def predict_store_clip(
     *,
     source: dict | None = None,
     fps: float | None = None,
+    maps: Mapping[str, Any] | None = None,
     on_frames: Callable[[int], None] | None = None,
 ) -> PredictSummary:
     """Predict every frame of a stored clip and write the output folder (module doc).
@@ -232,6 +317,7 @@ def predict_store_clip(
         options: batch size, video, PNG scale.
         source: what the clip came from, recorded in predict.json.
         fps: frame rate for timestamps and the video (default: the clip's, else 25).
+        maps: the maps' check against the training maps (`MapsCheck.doc`), recorded in predict.json.
     """
     clip = open_clip(store, clip_id)
     spec = ClipSpec(clip_id, tuple(range(clip.n_frames)))
@@ -287,6 +373,7 @@ def predict_store_clip(
         "fps": fps,
         "K": clip.K,
         "predictor": predictor.describe(),
+        "maps": None if maps is None else dict(maps),
         "depth_png": {
             "encoding": "uint16, value = round(depth / max_depth * 65535)",
             "max_depth": options.max_depth,

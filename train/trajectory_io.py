@@ -34,6 +34,7 @@ __all__ = [
     "detect_format",
     "read_trajectory",
     "associate_indices",
+    "repeated_timestamps",
     "associate",
 ]
 
@@ -60,11 +61,13 @@ class Trajectory:
         poses: (N, 4, 4) float64 camera-to-world matrices.
         timestamps: (N,) float64 seconds, or None (KITTI files have none).
         source: the file it was read from ("" when built in memory).
+        lines: (N,) int64 line of each pose in `source` (1-based), or None when built in memory.
     """
 
     poses: np.ndarray
     timestamps: np.ndarray | None = None
     source: str = ""
+    lines: np.ndarray | None = None
 
     def __post_init__(self):
         poses = np.asarray(self.poses, dtype=np.float64)
@@ -76,6 +79,11 @@ class Trajectory:
             if stamps.shape != (len(poses),):
                 raise ShapeError("timestamps", f"({len(poses)},)", stamps.shape)
             object.__setattr__(self, "timestamps", stamps)
+        if self.lines is not None:
+            lines = np.asarray(self.lines, dtype=np.int64)
+            if lines.shape != (len(poses),):
+                raise ShapeError("lines", f"({len(poses)},)", lines.shape)
+            object.__setattr__(self, "lines", lines)
 
     def __len__(self) -> int:
         return len(self.poses)
@@ -83,7 +91,14 @@ class Trajectory:
     def subset(self, indices: np.ndarray) -> "Trajectory":
         """The poses (and timestamps) at `indices`, in that order."""
         stamps = None if self.timestamps is None else self.timestamps[indices]
-        return Trajectory(self.poses[indices], stamps, self.source)
+        lines = None if self.lines is None else self.lines[indices]
+        return Trajectory(self.poses[indices], stamps, self.source, lines)
+
+    def line(self, index: int) -> str:
+        """`file:line` of pose `index` (its index when the trajectory was built in memory)."""
+        if self.lines is None:
+            return f"{self.source or 'trajectory'} pose {index}"
+        return f"{self.source}:{self.lines[index]}"
 
 
 # --- quaternions ------------------------------------------------------------------------------
@@ -225,12 +240,13 @@ def read_tum(path: str | Path) -> Trajectory:
             finite numbers, or its quaternion has zero norm.
     """
     path = Path(path)
-    rows = []
+    rows, numbers = [], []
     for number, fields in _data_lines(path):
         values = _numbers(path, number, fields, 8, _TUM_FIELDS)
         if np.linalg.norm(values[4:]) < 1e-12:
             raise InputError(f"{path}:{number}", "expected a unit quaternion qx qy qz qw, got zero")
         rows.append(values)
+        numbers.append(number)
     if not rows:
         raise InputError(path, f"no poses (expected lines of '{_TUM_FIELDS}')")
     mat = np.stack(rows)
@@ -240,7 +256,7 @@ def read_tum(path: str | Path) -> Trajectory:
     stamps = mat[:, 0]
     if np.any(np.diff(stamps) < 0):
         logger.warning("%s: timestamps do not increase monotonically", path)
-    return Trajectory(poses, stamps, str(path))
+    return Trajectory(poses, stamps, str(path), np.asarray(numbers))
 
 
 def read_kitti(path: str | Path) -> Trajectory:
@@ -251,8 +267,9 @@ def read_kitti(path: str | Path) -> Trajectory:
             finite numbers, or its 3x3 block is not a rotation (within 1e-2).
     """
     path = Path(path)
-    poses = []
+    poses, numbers = [], []
     for number, fields in _data_lines(path):
+        numbers.append(number)
         values = _numbers(path, number, fields, 12, "3x4 pose matrix, row-major")
         pose = np.eye(4)
         pose[:3, :] = values.reshape(3, 4)
@@ -267,7 +284,7 @@ def read_kitti(path: str | Path) -> Trajectory:
         poses.append(pose)
     if not poses:
         raise InputError(path, "no poses (expected lines of 12 numbers, a 3x4 matrix row-major)")
-    return Trajectory(np.stack(poses), None, str(path))
+    return Trajectory(np.stack(poses), None, str(path), np.asarray(numbers))
 
 
 def detect_format(path: str | Path) -> TrajectoryFormat:
@@ -369,10 +386,28 @@ def associate_indices(
     return other_idx, query_idx
 
 
+def repeated_timestamps(traj: Trajectory) -> np.ndarray:
+    """Indices of the poses whose timestamp an earlier pose (in file order) already has.
+
+    A repeated timestamp with another pose makes the pairing ambiguous; `associate` uses the
+    first pose of each timestamp and leaves these out. Empty for a trajectory without timestamps.
+    """
+    if traj.timestamps is None or len(traj) == 0:
+        return np.zeros(0, dtype=np.int64)
+    _, first = np.unique(traj.timestamps, return_index=True)
+    repeated = np.ones(len(traj), dtype=bool)
+    repeated[first] = False
+    return np.flatnonzero(repeated)
+
+
 def associate(
     ref: Trajectory, est: Trajectory, max_diff: float = DEFAULT_MAX_DIFF_S
 ) -> tuple[Trajectory, Trajectory]:
     """The poses of `ref` and `est` whose timestamps pair within `max_diff` seconds.
+
+    A timestamp that several poses of one file share pairs by its first pose; the later ones
+    are left out (`repeated_timestamps` names them, for a warning). evo keeps them, and pairs
+    each line of the shorter file on its own, so only files with repeated timestamps differ.
 
     Raises:
         InputError: either trajectory has no timestamps, or no timestamp pairs.
@@ -383,6 +418,7 @@ def associate(
                 traj.source or "trajectory",
                 "has no timestamps to associate (KITTI files pair by line order)",
             )
+    ref, est = (t.subset(np.setdiff1d(np.arange(len(t)), repeated_timestamps(t))) for t in (ref, est))
     idx_ref, idx_est = associate_indices(ref.timestamps, est.timestamps, max_diff)
     if len(idx_ref) == 0:
         raise InputError(

@@ -84,7 +84,11 @@ def test_run_writes_metrics_json_per_clip_and_overall_with_options(setup, evalua
     for table in [doc["overall"]["table"], *(c["table"] for c in doc["per_clip"].values())]:
         assert list(table) == list(COLUMN_NAMES)
         assert all(isinstance(v, float) and v >= 0 for v in table.values())
-    assert doc["inputs"]["maps"] == {"lum": classical.LUM_EXTRACTOR, "edge": classical.EDGE_EXTRACTOR}
+    maps = doc["inputs"]["maps"]
+    assert maps["verified"] and not maps["allow_other_maps"] and maps["problems"] == []
+    assert {name: [g["extractor"] for g in groups] for name, groups in maps["used"].items()} == {
+        "lum": [classical.LUM_EXTRACTOR], "edge": [classical.EDGE_EXTRACTOR]}
+    assert maps["used"]["edge"][0]["clips"] == clips and maps["trained_on"]["edge"]["n_clips"] == 1
     frames = doc["per_clip"][clips[0]]["depth_frames"]
     assert [f["frame"] for f in frames] == list(range(N_FRAMES)) and all(f["n_valid"] > 0 for f in frames)
     ate = [doc["per_clip"][c]["pose"]["ate"]["rmse"] for c in clips]
@@ -276,3 +280,170 @@ def test_asking_for_cuda_without_it_is_one_error_line(setup, tmp_path: Path, mon
     result = invoke("run", "--checkpoint", setup["checkpoint"], "--manifest", setup["manifest"],
                     "--out", tmp_path / "e", "--device", "cuda")
     assert_one_error_line(result, "--device", "no CUDA device")
+
+
+# --- maps of the training kind (issue 16, section 4) ---------------------------------------------
+
+
+def rewrite_record(setup, path: Path, maps) -> Path:
+    """A copy of the test checkpoint whose maps record is `maps` (None: a checkpoint from before
+    checkpoints recorded their maps)."""
+    payload = load_checkpoint(setup["checkpoint"])
+    if maps is None:
+        payload.pop("maps", None)
+    else:
+        payload["maps"] = maps
+    save_checkpoint(payload, path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def dexined(setup):
+    """A DexiNed weights file (random EdgeNet weights: what matters is which file made the maps)
+    and a copy of the checkpoint whose record says its edge maps came from it."""
+    import torch
+
+    from prism.pipeline.maps.extractors import file_sha256
+    from prism.pipeline.maps.learned import DEXINED_EXTRACTOR
+    from prism.train.models.dexined import EdgeNet
+
+    root = setup["root"]
+    weights = root / "dexined" / "10_model.pth"
+    weights.parent.mkdir()
+    torch.manual_seed(0)
+    torch.save(EdgeNet().state_dict(), weights)
+    record = dict(load_checkpoint(setup["checkpoint"])["maps"])
+    trained = {"extractor": DEXINED_EXTRACTOR, "parameters": {"output": "mean"},
+               "weights_sha256": file_sha256(weights), "weights": str(weights.resolve()), "n_clips": 1}
+    checkpoint = rewrite_record(setup, root / "dexined.pt", {**record, "edge": trained})
+    yield {"weights": weights, "checkpoint": checkpoint, "record": {**record, "edge": trained}}
+    checkpoint.unlink(missing_ok=True)
+    weights.unlink(missing_ok=True)
+
+
+def test_the_trained_checkpoint_records_the_stores_maps(setup):
+    record = load_checkpoint(setup["trained"])["maps"]
+    stored = setup["store"].clip(setup["store"].clip_ids()[0]).attrs["arrays"]
+    assert set(record) == {"edge", "lum"}  # dlpe: DepthNet takes lum, PoseNet edge
+    for name in record:
+        for key in ("extractor", "parameters"):
+            assert record[name][key] == stored[name][key]
+        assert record[name]["n_clips"] == 1
+
+
+def test_run_refuses_maps_of_another_extractor_than_the_training_maps(setup, dexined, tmp_path: Path):
+    out = tmp_path / "e"
+    result = invoke("run", "--checkpoint", dexined["checkpoint"], "--manifest", setup["manifest"], "--out", out,
+                    "--device", "cpu")
+    weights = dexined["weights"].resolve()
+    assert_one_error_line(result, "s.zarr/clips/c3vd-synth0", "'edge' maps made by classical-edges/2",
+                          f"{dexined['checkpoint']} was trained on dexined/official-architecture (weights 10_model.pth",
+                          f"prism-data maps --store {setup['store'].path} --edges dexined:{weights} --overwrite",
+                          "or pass --allow-other-maps")
+    assert not out.exists()  # refused before anything is written
+
+
+def test_run_with_allow_other_maps_warns_and_records_it_in_metrics_json(setup, dexined, tmp_path: Path):
+    out = tmp_path / "e"
+    result = invoke("run", "--checkpoint", dexined["checkpoint"], "--manifest", setup["manifest"], "--out", out,
+                    "--device", "cpu", "--strips", 0, "--batch-size", 8, "--allow-other-maps")
+    assert result.exit_code == 0, result.output
+    warnings = [line for line in result.stderr.splitlines() if line.startswith("warning:")]
+    assert len(warnings) == 1 and "'edge' maps made by classical-edges/2" in warnings[0]
+    assert warnings[0].endswith("(--allow-other-maps)")
+    maps = json.loads((out / "metrics.json").read_text())["inputs"]["maps"]
+    assert maps["allow_other_maps"] and not maps["verified"] and len(maps["problems"]) == 1
+    assert maps["trained_on"]["edge"]["extractor"] == "dexined/official-architecture"
+    assert maps["used"]["edge"][0]["extractor"] == classical.EDGE_EXTRACTOR
+    assert "maps not of the kind the model was trained on" in (out / "metrics.md").read_text()
+
+
+def test_a_checkpoint_without_a_maps_record_is_refused_unless_allowed(setup, tmp_path: Path):
+    old = rewrite_record(setup, tmp_path / "old.pt", None)
+    result = invoke("predict", "--checkpoint", old, "--store", setup["store"].path, "--clip", "c3vd-synth0",
+                    "--out", tmp_path / "p", "--device", "cpu", "--no-video")
+    assert_one_error_line(result, str(old), "records no map extractors", "'lum', 'edge'", "--allow-other-maps")
+    allowed = invoke("predict", "--checkpoint", old, "--store", setup["store"].path, "--clip", "c3vd-synth0",
+                     "--out", tmp_path / "p", "--device", "cpu", "--no-video", "--allow-other-maps")
+    assert allowed.exit_code == 0, allowed.output
+    maps = json.loads((tmp_path / "p" / "predict.json").read_text())["maps"]
+    assert maps["trained_on"] is None and not maps["verified"] and maps["allow_other_maps"]
+
+
+def test_predict_on_a_store_clip_refuses_maps_of_another_kind_and_records_the_flag(setup, dexined, tmp_path: Path):
+    args = ("predict", "--checkpoint", dexined["checkpoint"], "--store", setup["store"].path, "--clip", "c3vd-synth1",
+            "--out", tmp_path / "p", "--device", "cpu", "--no-video")
+    assert_one_error_line(invoke(*args), "clips/c3vd-synth1", "'edge' maps made by classical-edges/2",
+                          "trained on dexined/official-architecture", "--allow-other-maps")
+    maps = allowed_with_one_warning(args, tmp_path / "p")
+    assert maps["used"]["edge"][0]["clips"] == ["c3vd-synth1"]
+    # A store clip's maps are its own: an extractor option with --store would be ignored, so it is refused.
+    result = invoke("predict", "--checkpoint", setup["checkpoint"], "--store", setup["store"].path,
+                    "--clip", "c3vd-synth1", "--out", tmp_path / "q", "--edges", "classical")
+    assert_one_error_line(result, "--edges", "a stored clip's own maps are used")
+
+
+def allowed_with_one_warning(args, out: Path) -> dict:
+    """A predict refused by its maps: nothing written; with --allow-other-maps it runs, warns once and
+    records the flag. Returns predict.json's "maps"."""
+    assert not out.exists()
+    allowed = invoke(*args, "--allow-other-maps")
+    assert allowed.exit_code == 0, allowed.output
+    assert sum(line.startswith("warning:") for line in allowed.stderr.splitlines()) == 1
+    maps = json.loads((out / "predict.json").read_text())["maps"]
+    assert maps["allow_other_maps"] and not maps["verified"] and len(maps["problems"]) == 1
+    return maps
+
+
+def write_images(setup, folder: Path, n: int = 3) -> Path:
+    folder.mkdir()
+    for i, frame in enumerate(setup["store"].clip("c3vd-synth0").read("rgb", slice(0, n))):
+        cv2.imwrite(str(folder / f"{i:04d}.png"), cv2.cvtColor(frame, cv2.COLOR_RGB2BGR))
+    return folder
+
+
+def test_predict_on_new_images_makes_the_maps_with_the_checkpoints_extractor(setup, dexined, tmp_path: Path):
+    from prism.pipeline.maps.learned import DEXINED_EXTRACTOR
+
+    images = write_images(setup, tmp_path / "images")
+    out = tmp_path / "p"
+    result = invoke("predict", "--checkpoint", dexined["checkpoint"], "--images", images, "--out", out,
+                    "--size", SIZE, "--device", "cpu", "--no-video", "--keep-store")
+    assert result.exit_code == 0, result.output
+    assert "warning:" not in result.stderr
+    (clip_id,) = Store(out / "store.zarr").clip_ids()
+    arrays = Store(out / "store.zarr").clip(clip_id).attrs["arrays"]
+    # Not the classical maps predict made before, whatever the checkpoint had learned from.
+    assert arrays["edge"]["extractor"] == DEXINED_EXTRACTOR
+    assert arrays["edge"]["weights_sha256"] == dexined["record"]["edge"]["weights_sha256"]
+    assert arrays["lum"]["extractor"] == classical.LUM_EXTRACTOR
+    maps = json.loads((out / "predict.json").read_text())["maps"]
+    assert maps["verified"] and not maps["allow_other_maps"] and maps["problems"] == []
+
+
+def test_predict_refuses_missing_or_changed_extractor_weights_naming_the_option(setup, dexined, tmp_path: Path):
+    images = write_images(setup, tmp_path / "images", n=2)
+    gone = {**dexined["record"], "edge": {**dexined["record"]["edge"], "weights": str(tmp_path / "gone.pth")}}
+    result = invoke("predict", "--checkpoint", rewrite_record(setup, tmp_path / "gone.pt", gone), "--images", images,
+                    "--out", tmp_path / "p", "--size", SIZE, "--device", "cpu")
+    assert_one_error_line(result, f"{tmp_path / 'gone.pth'}: not found", "'edge' maps made with these weights",
+                          "pass --edges dexined:PATH")
+    changed = {**dexined["record"], "edge": {**dexined["record"]["edge"], "weights_sha256": "0" * 64}}
+    result = invoke("predict", "--checkpoint", rewrite_record(setup, tmp_path / "changed.pt", changed),
+                    "--images", images, "--out", tmp_path / "p", "--size", SIZE, "--device", "cpu")
+    assert_one_error_line(result, str(dexined["weights"].resolve()), "has sha256", "weights of sha256 000000000000",
+                          "pass --edges dexined:PATH")
+    assert not (tmp_path / "p").exists()
+
+
+def test_predict_refuses_another_given_extractor_unless_allowed(setup, dexined, tmp_path: Path):
+    images = write_images(setup, tmp_path / "images", n=2)
+    args = ("predict", "--checkpoint", dexined["checkpoint"], "--images", images, "--out", tmp_path / "p",
+            "--size", SIZE, "--device", "cpu", "--no-video", "--edges", "classical")
+    assert_one_error_line(invoke(*args), f"{images} with --edges classical", "'edge' maps made by classical-edges/2",
+                          "trained on dexined/official-architecture",
+                          "leave --edges out to make them as its training maps were "
+                          f"(dexined:{dexined['weights'].resolve()})",
+                          "or pass --allow-other-maps")
+    maps = allowed_with_one_warning(args, tmp_path / "p")
+    assert maps["used"]["edge"][0]["extractor"] == classical.EDGE_EXTRACTOR

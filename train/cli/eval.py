@@ -2,9 +2,9 @@
 
     prism-eval run     --checkpoint CKPT --manifest TEST.json [--out DIR] [--device auto|cpu|cuda]
                        [--protocol prism|simcol|sfmlearner] [--max-depth 100] [--scaling median]
-                       [--batch-size 16] [--strips 8] [--json]
+                       [--batch-size 16] [--strips 8] [--allow-other-maps] [--json]
     prism-eval predict --checkpoint CKPT (--video FILE [--camera CAMERA.yaml] | --store STORE --clip ID
-                       | --images DIR [--fps 25]) --out DIR [--edges classical] [--lum classical]
+                       | --images DIR [--fps 25]) --out DIR [--edges SPEC] [--lum SPEC] [--allow-other-maps]
     prism-eval compare DIR1 DIR2 ... [--baseline DIR] [--out FILE] [--json]
     prism-eval traj  --gt GT.txt --est EST.txt [--format tum|kitti] [--align sim3|se3|scale|none]
                      [--delta 1] [--protocol prism|simcol|sfmlearner] [--max-diff 0.01] [--json]
@@ -105,6 +105,11 @@ def load_trajectory_pair(
                 "so both must have one line per frame",
             )
     else:
+        for trajectory in (ref, traj):
+            repeated = trajectory_io.repeated_timestamps(trajectory)
+            if len(repeated):
+                info.setdefault("repeated_timestamps", {})[trajectory.source] = [
+                    int(trajectory.lines[i]) for i in repeated]
         ref, traj = trajectory_io.associate(ref, traj, max_diff)
         info["max_diff_s"] = max_diff
     info["n_matched"] = len(ref)
@@ -162,14 +167,19 @@ def traj(
 ) -> None:
     """ATE, RTE and ROT of an estimated trajectory against the reference.
 
-    TUM files pair poses by timestamp (nearest within --max-diff, as evo); KITTI files by
-    line, so they must be equally long. Lengths are in the files' unit, angles in degrees.
+    TUM files pair poses by timestamp (nearest within --max-diff, as evo); a timestamp that
+    several lines of one file share pairs by its first line (a warning names the others).
+    KITTI files pair by line, so they must be equally long. Lengths are in the files' unit, angles in degrees.
     """
     ref, traj_est, info = load_trajectory_pair(gt, est, _value(fmt), max_diff)
     result = metrics.trajectory_metrics(
         ref.poses, traj_est.poses, protocol=protocol.value, align=_value(align), delta=delta
     )
     result = {**result, "files": info}
+    for path, lines in info.get("repeated_timestamps", {}).items():
+        shown = ", ".join(map(str, lines[:5])) + (f" and {len(lines) - 5} more" if len(lines) > 5 else "")
+        typer.echo(f"warning: {path}: {len(lines)} pose(s) repeat an earlier line's timestamp (line(s) {shown}); "
+                   "the first pose of each timestamp is used and these are left out", err=True)
     if as_json:
         typer.echo(json.dumps(result, indent=2))
     else:
@@ -325,6 +335,27 @@ def depth(
 # --- run ----------------------------------------------------------------------------------------
 
 
+def _warn(check) -> None:
+    """The problems --allow-other-maps let through, one warning line each."""
+    for line in check.warnings:
+        typer.echo(f"warning: {line}", err=True)
+
+
+def _check_store_maps(checkpoint: Path, predictor, store, clip_ids: list[str], allow_other: bool):
+    """The stored maps of `clip_ids` against the checkpoint's training maps (prism.train.map_record)."""
+    from prism.train import map_record
+
+    names = [n for n in predictor.required_maps() if n in map_record.MAP_OPTIONS]
+    check = map_record.check_maps(
+        checkpoint, predictor.maps_record, names, map_record.store_maps(store, clip_ids, names), allow_other,
+        where=lambda clip_id: f"{store.path}/clips/{clip_id}",
+        fix=lambda name, trained: (f"recompute them with `prism-data maps --store {store.path} "
+                                   f"{map_record.maps_options(name, trained)} --overwrite`"),
+    )
+    _warn(check)
+    return check
+
+
 def _progress(total: int | None, desc: str):
     from tqdm import tqdm
 
@@ -356,6 +387,9 @@ def run(
     scaling: str = typer.Option("median", "--scaling", help="median (per frame), none, or a fixed factor."),
     batch_size: int = typer.Option(16, "--batch-size", help="Frames per network call."),
     strips: int = typer.Option(8, "--strips", help="Frames per clip with an RGB | prediction | ground-truth strip."),
+    allow_other_maps: bool = typer.Option(
+        False, "--allow-other-maps", help="Score on maps of another kind than the checkpoint's training maps "
+                                          "(refused otherwise); recorded in metrics.json."),
     as_json: bool = typer.Option(False, "--json", help="Print metrics.json instead of the table."),
 ) -> None:
     """Evaluate a checkpoint on a test manifest: depth and pose metrics, trajectories, pictures.
@@ -364,7 +398,11 @@ def run(
     ground truth is > 0 (median scaling, capped to the --min-depth..--max-depth range);
     relative poses of consecutive frames are chained from the ground-truth first pose and
     scored under the protocol. Writes OUT/metrics.json, metrics.md, trajectories/<clip>_{est,gt}.tum,
-    depth/<clip>/NNNN.png (+ strip_NNNN.png) and trajectory_<clip>.png.
+    depth/<clip>/NNNN.png (+ strip_NNNN.png) and trajectory_<clip>.png; metrics.md and then
+    metrics.json are written last, each whole or not at all.
+
+    The clips' maps must be of the kind the checkpoint was trained on (extractor, parameters,
+    weights' sha256, as its record says); anything else is refused unless --allow-other-maps.
     """
     from prism.manifests.schema import load_manifest
     from prism.pipeline.store import Store
@@ -384,11 +422,10 @@ def run(
     predictor = CheckpointPredictor.from_checkpoint(checkpoint, device)
     store = Store(test.store_path)
     check_clip_inputs(store, specs, predictor)  # before anything is written
+    maps = _check_store_maps(checkpoint, predictor, store, [s.clip_id for s in specs], allow_other_maps)
     writer = RunWriter(out, specs, strips)
-    first = store.clip(specs[0].clip_id).attrs.get("arrays", {})
     inputs = {"manifest": str(manifest), "store": str(test.store_path), "kind": test.kind,
-              "clips": [s.clip_id for s in specs],
-              "maps": {name: first.get(name, {}).get("extractor") for name in predictor.required_maps()}}
+              "clips": [s.clip_id for s in specs], "maps": maps.doc}
     bar = _progress(sum(len(s.frames) for s in specs), "evaluating")
     try:
         result = evaluate(store, specs, predictor, options, on_batch=writer.on_batch, on_frames=bar.update,
@@ -421,8 +458,15 @@ def predict(
     size: Optional[int] = typer.Option(
         None, "--size", help="Stored side for --video/--images (default: the checkpoint's data.size, else 288)."
     ),
-    edges: str = typer.Option("classical", "--edges", help="Edge extractor for new data: classical or dexined:W."),
-    lum: str = typer.Option("classical", "--lum", help="Luminance extractor for new data: classical or lumnet:W."),
+    edges: Optional[str] = typer.Option(
+        None, "--edges", help="Edge extractor for --video/--images: classical or dexined:W (default: the one that "
+                              "made the checkpoint's training maps)."),
+    lum: Optional[str] = typer.Option(
+        None, "--lum", help="Luminance extractor for --video/--images: classical or lumnet:W (default: the "
+                            "checkpoint's)."),
+    allow_other_maps: bool = typer.Option(
+        False, "--allow-other-maps", help="Use maps of another kind than the checkpoint's training maps (refused "
+                                          "otherwise); recorded in predict.json."),
     device: str = typer.Option("auto", "--device", help="auto (CUDA when available), cpu or cuda[:N]."),
     batch_size: int = typer.Option(16, "--batch-size", help="Frames per network call."),
     no_video: bool = typer.Option(False, "--no-video", help="Do not write video.mp4."),
@@ -434,6 +478,9 @@ def predict(
     16-bit depth PNGs hold value = round(depth / max_depth * 65535) with the checkpoint's
     max_depth (100: the C3VD encoding), depth in the network's units; trajectory.tum starts
     at identity. See predict.json in the output folder for every convention.
+
+    Maps are made (--video, --images) or read (--store) as the checkpoint's training maps were;
+    maps of another kind are refused unless --allow-other-maps.
     """
     from prism.pipeline.store import Store
     from prism.train import predict as prediction
@@ -449,6 +496,10 @@ def predict(
         raise InputError("--clip", "--clip goes with --store")
     if camera is not None and store is not None:
         raise InputError("--camera", "a stored clip is already undistorted; --camera goes with --video or --images")
+    for option, value in (("--edges", edges), ("--lum", lum)):
+        if value is not None and store is not None:
+            raise InputError(option, f"a stored clip's own maps are used; {option} goes with --video or --images "
+                                     "(recompute a store's maps with `prism-data maps`)")
     if batch_size < 1:
         raise InputError("--batch-size", f"expected a whole number >= 1, got {batch_size}")
     # The source is checked before the (large) checkpoint is loaded.
@@ -466,10 +517,22 @@ def predict(
                 source_clip = dataclasses.replace(source_clip, camera=camera_model)
             source = {"images": str(images), "camera": None if camera is None else str(camera)}
     else:
+        from prism.pipeline.store import resolve_clip_id
+
+        clip = resolve_clip_id(store, clip)  # a path to another store's clip is refused
         source = {"store": str(store), "clip": clip}
         prediction.open_clip(Store(store), clip)
     predictor = CheckpointPredictor.from_checkpoint(checkpoint, device)
     options = prediction.PredictOptions(batch_size=batch_size, video=not no_video, max_depth=predictor.max_depth)
+    if source_clip is None:
+        from prism.train.evaluate import ClipSpec, check_clip_inputs
+
+        check_clip_inputs(Store(store), [ClipSpec(clip, ())], predictor)  # a missing map first, then its kind
+        maps = _check_store_maps(checkpoint, predictor, Store(store), [clip], allow_other_maps)
+    else:  # the extractors are built and checked before anything is ingested
+        extractors, maps = prediction.choose_extractors(predictor, {"edge": edges, "lum": lum}, allow_other_maps,
+                                                        str(video or images), device=str(predictor.device))
+        _warn(maps)
     cleanup = None
     try:
         if source_clip is None:
@@ -481,15 +544,14 @@ def predict(
             work, cleanup = prediction.temporary_store(out, keep_store)
             bar = _progress(None, "ingesting")
             try:
-                opened, clip_id = prediction.stage_source(source_clip, work, predictor, size=side, camera=camera_model,
-                                                          edges=edges, lum=lum, device=str(predictor.device),
+                opened, clip_id = prediction.stage_source(source_clip, work, extractors, size=side, camera=camera_model,
                                                           on_frames=bar.update)
             finally:
                 bar.close()
         bar = _progress(opened.clip(clip_id).n_frames, "predicting")
         try:
             summary = prediction.predict_store_clip(opened, clip_id, predictor, out, options, source=source,
-                                                    fps=fps, on_frames=bar.update)
+                                                    fps=fps, maps=maps.doc, on_frames=bar.update)
         finally:
             bar.close()
     finally:
