@@ -71,7 +71,7 @@ def read_poses(path: str | Path) -> np.ndarray:
     Each line holds the 16 entries of the matrix column-major (translation in values 13-15).
 
     Raises:
-        InputError: unreadable file, a line without exactly 16 numbers, or a pose that is not
+        InputError: unreadable file, a line without exactly 16 finite numbers, or a pose that is not
             rigid (rotation not orthonormal, last row not 0 0 0 1), naming the line.
     """
     path = Path(path)
@@ -90,6 +90,11 @@ def read_poses(path: str | Path) -> np.ndarray:
             values = np.array([float(p) for p in parts], dtype=np.float64)
         except ValueError:
             raise InputError(path, f"line {line_no}: not 16 numbers: {line.strip()!r}") from None
+        if not np.isfinite(values).all():
+            # float() reads "nan" and "inf", and the rigidity check below passes NaN (every
+            # comparison with it is false): a NaN pose would be stored as ground truth.
+            found = ", ".join(p for p, v in zip(parts, values) if not np.isfinite(v))
+            raise InputError(path, f"line {line_no}: {found} in the pose; expected 16 finite numbers")
         poses.append(values.reshape(4, 4).T)
     if not poses:
         raise InputError(path, "holds no poses")
@@ -189,13 +194,36 @@ def find_calibration(root: Path) -> Path | None:
     return found[0] if found else None
 
 
-def find_sequences(root: Path) -> list[Path]:
-    """Folders holding `NNNN_color.png` frames: `root` itself, or its sub-folders (two levels)."""
+def find_sequences(root: Path) -> tuple[list[Path], list[str]]:
+    """Folders holding `NNNN_color.png` frames: `root` itself, or its sub-folders (two levels;
+    links to folders are followed, to that depth only), and a line for each entry skipped: a
+    link that loops or leads nowhere, and a sub-folder with no frames and no sequence inside
+    (a calibration folder, whose `*omnidirectional*` files are expected, excepted)."""
     if not root.is_dir():
         raise InputError(root, "no such folder; expected C3VD sequence folders (NNNN_color.png, pose.txt)")
-    candidates = [root, *sorted(p for p in root.iterdir() if p.is_dir()),
-                  *sorted(q for p in root.iterdir() if p.is_dir() for q in p.iterdir() if q.is_dir())]
-    return [p for p in candidates if any(_COLOR.fullmatch(f.name) for f in p.iterdir())]
+    skipped: list[str] = []
+
+    def folders_in(folder: Path) -> list[Path]:
+        out = []
+        for path in sorted(folder.iterdir()):
+            if path.is_dir():
+                out.append(path)
+            elif path.is_symlink() and not path.exists():
+                skipped.append(f"skipped {path}: a symbolic link that loops or leads nowhere")
+        return out
+
+    def has_frames(folder: Path) -> bool:
+        return any(_COLOR.fullmatch(f.name) for f in folder.iterdir())
+
+    inside = {p: folders_in(p) for p in folders_in(root)}
+    candidates = [root, *inside, *sorted(q for children in inside.values() for q in children)]
+    found = [p for p in candidates if has_frames(p)]
+    for folder in candidates[1:]:
+        if folder in found or any(q in found for q in inside.get(folder, ())):
+            continue
+        if not any("omnidirectional" in f.name for f in folder.iterdir()):
+            skipped.append(f"skipped {folder}: no NNNN_color.png frames")
+    return found, skipped
 
 
 def enumerate_clips(root: str | Path, camera: Any = None) -> tuple[list[C3VDClip], list[str]]:
@@ -222,7 +250,8 @@ def enumerate_clips(root: str | Path, camera: Any = None) -> tuple[list[C3VDClip
         else:
             camera = C3VD_CAMERA
             notes.append("camera: C3VD's official omnidirectional constants (no calibration file under the root)")
-    folders = find_sequences(root)
+    folders, skipped = find_sequences(root)
+    notes += skipped
     if not folders:
         raise InputError(root, "no C3VD sequence found (folders of NNNN_color.png frames)")
     clips, seen = [], {}

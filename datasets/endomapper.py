@@ -20,13 +20,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from prism.datasets.source import VideoClipSource, make_clip_id
-from prism.pipeline.decode import VIDEO_EXTENSIONS
+from prism.datasets.source import VideoClipSource, find_video_files, make_clip_id
 from prism.pipeline.errors import InputError
 
 log = logging.getLogger(__name__)
 
 DATASET = "endomapper"
+#: The files beside the videos that the layout holds (not listed as skipped).
+INFO_SUFFIX = "_info.json"
+CALIBRATION_SUFFIX = "_geometrical.xml"
 
 
 @dataclass(frozen=True)
@@ -41,7 +43,7 @@ class EndoMapperClip(VideoClipSource):
 
     @property
     def info_path(self) -> Path:
-        return self.path.parent / f"{self.path.stem}_info.json"
+        return self.path.parent / f"{self.path.stem}{INFO_SUFFIX}"
 
     def calibration_path(self) -> Path:
         """The calibration file of this sequence's endoscope (from its info file).
@@ -62,7 +64,7 @@ class EndoMapperClip(VideoClipSource):
         if isinstance(number, bool) or not isinstance(number, int):
             raise InputError(path, f"field 'endoscope_number' must be an integer, got {number!r}")
         folder = self.calibrations if self.calibrations is not None else self.path.parents[2] / "Calibrations"
-        return folder / f"Endoscope_{number:02d}" / f"Endoscope_{number:02d}_geometrical.xml"
+        return folder / f"Endoscope_{number:02d}" / f"Endoscope_{number:02d}{CALIBRATION_SUFFIX}"
 
     def files(self) -> list[Path]:
         if self.camera is not None:
@@ -92,12 +94,14 @@ class EndoMapperClip(VideoClipSource):
         return fit_camera(camera, width, height, str(self.path))
 
 
-def find_sequences(root: Path) -> list[Path]:
-    """Every `Seq_*` video under `<root>/Sequences/` (or under `root` when it is that folder)."""
+def find_sequences(root: Path) -> tuple[list[Path], list[str]]:
+    """Every `Seq_*` video under `<root>/Sequences/` (or under `root` when it is that folder),
+    and a line for each entry skipped (`find_video_files`; info and calibration files are
+    expected)."""
     if not root.is_dir():
         raise InputError(root, "no such folder; expected EndoMapper's Sequences/ and Calibrations/")
     folder = root / "Sequences" if (root / "Sequences").is_dir() else root
-    return sorted(p for p in folder.rglob("*") if p.suffix.lower() in VIDEO_EXTENSIONS and p.is_file())
+    return find_video_files(folder, expected=lambda path: path.name.endswith((INFO_SUFFIX, CALIBRATION_SUFFIX)))
 
 
 def enumerate_clips(root: str | Path, camera: Any = None) -> tuple[list[EndoMapperClip], list[str]]:
@@ -107,7 +111,7 @@ def enumerate_clips(root: str | Path, camera: Any = None) -> tuple[list[EndoMapp
         InputError: no such folder, no video in it, or two videos of one name.
     """
     root = Path(root)
-    videos = find_sequences(root)
+    videos, skipped = find_sequences(root)
     if not videos:
         raise InputError(root, "no EndoMapper video found (Sequences/Seq_NNN/Seq_NNN.mov)")
     calibrations = root / "Calibrations" if (root / "Calibrations").is_dir() else None
@@ -118,4 +122,4 @@ def enumerate_clips(root: str | Path, camera: Any = None) -> tuple[list[EndoMapp
         seen[video.stem] = video
         clips.append(EndoMapperClip(make_clip_id(DATASET, video.stem), DATASET, video, camera,
                                     {"sequence": video.stem}, calibrations=calibrations))
-    return clips, []
+    return clips, skipped

@@ -31,8 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
-from prism.datasets.source import VideoClipSource, make_clip_id
-from prism.pipeline.decode import VIDEO_EXTENSIONS
+from prism.datasets.source import VideoClipSource, find_video_files, make_clip_id
 from prism.pipeline.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -232,8 +231,9 @@ def folder_category(path: Path) -> str | None:
     return None
 
 
-def find_videos(root: Path) -> dict[str, Path]:
-    """Every video under `<root>/labeled-videos/` (or under `root` when it is that folder), by uuid.
+def find_videos(root: Path) -> tuple[dict[str, Path], list[str]]:
+    """Every video under `<root>/labeled-videos/` (or under `root` when it is that folder), by
+    uuid, and a line for each entry skipped (`find_video_files`; the label file is expected).
 
     Raises:
         InputError: no such folder, or two videos with the same uuid.
@@ -242,12 +242,12 @@ def find_videos(root: Path) -> dict[str, Path]:
     if not folder.is_dir():
         raise InputError(root, f"no such folder; expected the Hyper-Kvasir release with {VIDEOS_FOLDER}/")
     found: dict[str, Path] = {}
-    for path in sorted(folder.rglob("*")):
-        if path.suffix.lower() in VIDEO_EXTENSIONS and path.is_file():
-            if path.stem in found:
-                raise InputError(path, f"a second video with id {path.stem} (the first: {found[path.stem]})")
-            found[path.stem] = path
-    return found
+    videos, skipped = find_video_files(folder, expected=lambda path: path.name == LABELS_FILE)
+    for path in videos:
+        if path.stem in found:
+            raise InputError(path, f"a second video with id {path.stem} (the first: {found[path.stem]})")
+        found[path.stem] = path
+    return found, skipped
 
 
 def labels_path(root: Path) -> Path:
@@ -362,9 +362,8 @@ def enumerate_clips(root: str | Path, bbps: str | None = None, videos: str | Non
     root = Path(root)
     bbps_filter = parse_bbps_filter(bbps) if bbps is not None else None
     wanted = read_video_ids(videos) if videos is not None else None
-    found = find_videos(root)
+    found, notes = find_videos(root)
     path = labels_path(root)
-    notes: list[str] = []
     if path.is_file():
         labels = read_labels(path)
     else:

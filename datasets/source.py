@@ -12,15 +12,16 @@ PyAV; image-sequence datasets (C3VD, SegCol) override `frames`, `files` and `val
 from __future__ import annotations
 
 import logging
+import os
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterator, Mapping
+from typing import Any, Callable, Iterator, Mapping
 
 import cv2
 import numpy as np
 
-from prism.pipeline.decode import Yuv420, decode_frames, probe_video
+from prism.pipeline.decode import VIDEO_EXTENSIONS, Yuv420, decode_frames, probe_video
 from prism.pipeline.errors import InputError
 
 log = logging.getLogger(__name__)
@@ -173,6 +174,45 @@ def read_grey(path: Path) -> np.ndarray:
         # Some tools save a grey map as three equal channels.
         image = image[..., 0]
     return image
+
+
+def find_video_files(folder: Path, expected: Callable[[Path], bool] = lambda path: False
+                     ) -> tuple[list[Path], list[str]]:
+    """The video files under `folder` (recursive, sorted), and one line per entry skipped, with
+    the reason, for the user: a folder named like a video, a symbolic link that loops or leads
+    nowhere, a symbolic link to a folder (not followed, so a loop cannot recurse), and a file
+    that is not a video (its suffix is none of VIDEO_EXTENSIONS) unless `expected(path)` says
+    the layout holds it (a label file, an info file).
+
+    Every entry is looked at once (`rglob` does not descend into linked folders), so a link
+    to a folder above it is listed, not followed forever.
+    """
+    videos: list[Path] = []
+    skipped: list[str] = []
+    for path in sorted(folder.rglob("*")):
+        is_video = path.suffix.lower() in VIDEO_EXTENSIONS
+        if path.is_symlink():
+            try:
+                target = path.resolve(strict=True)
+            except FileNotFoundError:
+                skipped.append(f"skipped {path}: a symbolic link to nothing ({os.readlink(path)})")
+                continue
+            except (OSError, RuntimeError):  # ELOOP; Python 3.11 raises RuntimeError for it
+                skipped.append(f"skipped {path}: a symbolic link that loops")
+                continue
+            if target.is_dir():
+                skipped.append(f"skipped {path}: a symbolic link to a folder (not followed)")
+                continue
+        if path.is_dir():
+            if is_video:
+                skipped.append(f"skipped {path}: a folder, not a video file")
+        elif not path.is_file():
+            skipped.append(f"skipped {path}: not a regular file")
+        elif is_video:
+            videos.append(path)
+        elif not expected(path) and not path.name.startswith("."):
+            skipped.append(f"skipped {path}: not a video file (expected one of {', '.join(VIDEO_EXTENSIONS)})")
+    return videos, skipped
 
 
 def numbered_files(folder: Path, pattern: re.Pattern[str]) -> dict[int, Path]:

@@ -14,7 +14,7 @@ import logging
 from pathlib import Path
 from typing import Any
 
-from prism.datasets.source import VideoClipSource, make_clip_id
+from prism.datasets.source import VideoClipSource, find_video_files, make_clip_id
 from prism.pipeline.decode import VIDEO_EXTENSIONS
 from prism.pipeline.errors import InputError
 
@@ -23,29 +23,34 @@ log = logging.getLogger(__name__)
 DATASET = "videos"
 
 
-def find_videos(root: Path) -> list[Path]:
-    """The video files under `root` (recursive), or [root] when it is a video file."""
+def find_videos(root: Path) -> tuple[list[Path], list[str]]:
+    """The video files under `root` (recursive), or [root] when it is a video file, and a line
+    for each entry skipped (`find_video_files`)."""
     if root.is_file():
         if root.suffix.lower() not in VIDEO_EXTENSIONS:
             raise InputError(root, f"not a video file (expected one of {', '.join(VIDEO_EXTENSIONS)})")
-        return [root]
+        return [root], []
     if not root.is_dir():
         raise InputError(root, "no such file or folder")
-    return sorted(p for p in root.rglob("*") if p.suffix.lower() in VIDEO_EXTENSIONS and p.is_file())
+    return find_video_files(root)
 
 
 def enumerate_clips(root: str | Path, camera: Any = None) -> tuple[list[VideoClipSource], list[str]]:
     """One clip per video file under `root`, and notes for the user.
 
+    Entries skipped (a folder named like a video, a looping link, a file of another type) are
+    listed in the notes, one line each.
+
     Raises:
         InputError: no such folder, no video in it, or two videos that map to one clip id.
     """
     root = Path(root)
-    videos = find_videos(root)
+    videos, skipped = find_videos(root)
     if not videos:
         raise InputError(root, f"no video file found (extensions {', '.join(VIDEO_EXTENSIONS)})")
     notes = [] if camera is not None else [
         "no camera: frames are cropped and resized but NOT undistorted, and K is nominal (pass --camera CAMERA.yaml)"]
+    notes += skipped
     clips, seen = [], {}
     for video in videos:
         name = video.stem if root.is_file() else video.relative_to(root).with_suffix("").as_posix()

@@ -166,6 +166,13 @@ def _open(path: Path):
     if not container.streams.video:
         container.close()
         raise InputError(path, "has no video stream")
+    demuxer = container.format.name
+    if demuxer == "image2" or demuxer.endswith("_pipe"):
+        # FFmpeg opens a still image as a one-frame "video" (png_pipe, jpeg_pipe, ...): a
+        # picture renamed .avi would be stored as a clip of one frame.
+        description = container.format.long_name
+        container.close()
+        raise InputError(path, f"is an image ({description}), not a video; expected a video file")
     return container
 
 

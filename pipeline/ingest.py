@@ -187,6 +187,21 @@ def is_repeat(previous: np.ndarray, current: np.ndarray) -> bool:
     return float(np.count_nonzero(diff > FROZEN_PIXEL_LEVELS)) < FROZEN_PIXEL_FRACTION * diff.size
 
 
+def check_finite_depth(depth: np.ndarray, where: str | Path, index: int) -> None:
+    """Refuse a depth map (H, W, mm) holding NaN or an infinity (0 is the only "unknown").
+
+    Raises:
+        InputError: naming `where`, the frame `index` and the first bad pixel.
+    """
+    finite = np.isfinite(depth)  # ~0.4 ms at C3VD's 1350x1080, against ~20 ms to read the frame
+    if finite.all():
+        return
+    bad = np.argwhere(~finite)
+    y, x = (int(v) for v in bad[0])
+    raise InputError(where, f"frame {index}: depth is {float(depth[y, x])} at pixel ({x}, {y}) and "
+                            f"{len(bad) - 1} other(s); expected finite millimetres (0 where unknown)")
+
+
 # ------------------------------------------------------------------------------ one clip
 def _target(options: IngestOptions):
     from prism.pipeline.cameras import paper_target_pinhole
@@ -305,11 +320,18 @@ class _ClipWriter:
                 continue
             if value is None:
                 raise InputError(self.source.path, f"frame {frame.index} has no {name} (the first frame had one)")
+            if name == "depth":
+                check_finite_depth(value, self.source.path, frame.index)
             self.background.put(writer, self.plan.depth(value) if name == "depth" else self.plan.label(value))
         if self.poses is not None:
             if frame.pose is None:
                 raise InputError(self.source.path, f"frame {frame.index} has no pose (the first frame had one)")
-            self.poses.append(np.asarray(frame.pose, dtype=np.float64))
+            pose = np.asarray(frame.pose, dtype=np.float64)
+            if not np.isfinite(pose).all():
+                found = ", ".join(sorted({str(v) for v in pose.ravel().tolist() if not math.isfinite(v)}))
+                raise InputError(self.source.path, f"frame {frame.index}: the pose holds {found}; expected a "
+                                                   "finite camera-to-world 4x4 matrix")
+            self.poses.append(pose)
         self.frame_index.append(int(frame.index))
 
     def abort(self) -> None:

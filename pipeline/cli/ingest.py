@@ -69,7 +69,7 @@ def ingest(
     Complete clips with an unchanged source and options are skipped; exit code 1 when a clip
     failed or is stale (ingested from another source or with other options).
     """
-    from prism.pipeline.ingest import IngestOptions, iter_results_table, run_ingest
+    from prism.pipeline.ingest import IngestOptions, check_camera_file, iter_results_table, run_ingest
 
     name = dataset.value
     if name == "videos" and camera is None:
@@ -78,6 +78,10 @@ def ingest(
     camera_model = _camera(camera)
     options = IngestOptions(size=size, crop=crop, max_frames=max_frames, target_fps=target_fps,
                             camera=camera_model.to_dict() if camera_model is not None else None)
+    if camera_model is not None:
+        # One camera for every clip: a calibration that leaves the stored frames black is
+        # refused once, naming its file, before any clip is read or the store is made.
+        check_camera_file(camera_model, options, camera)
     shard_k_n = parse_shard(shard)
     n_workers = resolve_workers(workers)
     raw = root if root is not None else default_raw(name)
