@@ -290,3 +290,49 @@ def test_traj_refuses_a_negative_max_diff(tmp_path):
     result = CliRunner().invoke(app, ["traj", "--gt", str(tmp_path / "a.tum"), "--est", str(tmp_path / "a.tum"),
                                       "--max-diff", "-1"])
     assert result.exit_code == 2 and "--max-diff" in result.output
+
+
+# --- bad input (issue 16, section 10) -------------------------------------------------------------
+
+
+def test_traj_warns_about_repeated_timestamps_and_uses_the_first_pose(tmp_path):
+    gt, est = trajectories(n=20, seed=4)
+    stamps = np.arange(len(gt)) / 30.0
+    tio.write_tum(tmp_path / "gt.txt", gt, stamps)
+    # Line 6 (after the header) repeats line 5's timestamp with a pose rotated by 90 degrees.
+    turned = est[4].copy()
+    turned[:3, :3] = turned[:3, :3] @ tio.quat_to_matrix([0.0, 0.0, np.sqrt(0.5), np.sqrt(0.5)])
+    doubled = np.concatenate([est[:5], turned[None], est[5:]])
+    tio.write_tum(tmp_path / "est.txt", doubled, np.concatenate([stamps[:5], stamps[4:5], stamps[5:]]))
+    result = invoke("traj", "--gt", tmp_path / "gt.txt", "--est", tmp_path / "est.txt", "--json")
+    assert result.exit_code == 0, result.output
+    warnings = [line for line in result.stderr.splitlines() if line.startswith("warning:")]
+    assert len(warnings) == 1, result.stderr
+    assert warnings[0].startswith(f"warning: {tmp_path / 'est.txt'}: 1 pose(s) repeat an earlier line's timestamp")
+    assert "line(s) 7" in warnings[0] and "the first pose of each timestamp is used" in warnings[0]
+    data = json.loads(result.stdout)
+    assert data["files"]["n_matched"] == len(gt) and data["files"]["repeated_timestamps"] == {
+        str(tmp_path / "est.txt"): [7]}
+    # The rotated pose was left out: the scores are those of the file without it.
+    assert data["rot"]["max"] == pytest.approx(m.trajectory_metrics(gt, est)["rot"]["max"], rel=1e-9)
+
+
+def test_traj_given_a_folder_is_one_error_line(tmp_path):
+    gt, est = trajectories()
+    tio.write_tum(tmp_path / "est.txt", est, np.arange(len(est)) / 30.0)
+    (tmp_path / "gt").mkdir()
+    result = invoke("traj", "--gt", tmp_path / "gt", "--est", tmp_path / "est.txt")
+    assert_one_error_line(result, str(tmp_path / "gt"), "is a folder", "trajectory file")
+
+
+@pytest.mark.parametrize("args", [
+    ("run", "--checkpoint", "c.pt", "--manifest", "m.json", "--max-depth", "nan"),
+    ("run", "--checkpoint", "c.pt", "--manifest", "m.json", "--min-depth", "-inf"),
+    ("depth", "--gt", "g", "--pred", "p", "--max-depth", "inf"),
+    ("predict", "--checkpoint", "c.pt", "--images", "i", "--out", "o", "--fps", "inf"),
+    ("traj", "--gt", "g", "--est", "e", "--max-diff", "inf"),  # min=0 alone lets inf through
+])
+def test_float_options_refuse_nan_and_infinity(args):
+    option, value = args[-2], args[-1]
+    result = invoke(*args)
+    assert_one_error_line(result, option, f"expected a finite number, got {float(value)}")

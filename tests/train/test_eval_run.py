@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from dataclasses import replace
 from pathlib import Path
@@ -447,3 +448,62 @@ def test_predict_refuses_another_given_extractor_unless_allowed(setup, dexined, 
                           "or pass --allow-other-maps")
     maps = allowed_with_one_warning(args, tmp_path / "p")
     assert maps["used"]["edge"][0]["extractor"] == classical.EDGE_EXTRACTOR
+
+
+# --- other holes (issue 16, section 10) -----------------------------------------------------------
+
+
+def test_predict_refuses_a_clip_path_outside_the_store(setup, tmp_path: Path):
+    other = make_synthetic_store(tmp_path / "other.zarr", n_clips=1, n_frames=2, maps=())
+    outside = os.path.relpath(other.path / "clips" / "c3vd-synth0")  # ../../tmp/.../other.zarr/clips/c3vd-synth0
+    result = invoke("predict", "--checkpoint", setup["checkpoint"], "--store", setup["store"].path,
+                    "--clip", outside, "--out", tmp_path / "p", "--device", "cpu")
+    assert_one_error_line(result, "--clip", f"'{outside}' is not a clip of {setup['store'].path}")
+    assert not (tmp_path / "p").exists()
+    # A path to one of the store's own clips names that clip.
+    inside = setup["store"].path / "clips" / "c3vd-synth1"
+    result = invoke("predict", "--checkpoint", setup["checkpoint"], "--store", setup["store"].path,
+                    "--clip", inside, "--out", tmp_path / "q", "--device", "cpu", "--no-video")
+    assert result.exit_code == 0, result.output
+    assert json.loads((tmp_path / "q" / "predict.json").read_text())["clip"] == "c3vd-synth1"
+
+
+def test_run_writes_metrics_json_last_and_whole(setup, tmp_path: Path, monkeypatch):
+    out = tmp_path / "e"
+    args = ("run", "--checkpoint", setup["checkpoint"], "--manifest", setup["manifest"], "--out", out,
+            "--device", "cpu", "--strips", 0, "--batch-size", 8)
+    out.mkdir()
+    (out / "metrics.json").write_text('{"an earlier": "run"}')
+    (out / "metrics.md").write_text("an earlier run")
+    replaced = []
+    real_replace = os.replace
+
+    def interrupted(src, dst):  # killed as metrics.json is swapped in
+        replaced.append(Path(dst).name)
+        if Path(dst).name == "metrics.json":
+            raise KeyboardInterrupt
+        real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", interrupted)
+    result = invoke(*args)
+    assert result.exit_code != 0
+    assert replaced == ["metrics.md", "metrics.json"]  # the table first, the result document last
+    # The earlier run's metrics.json is gone, this run's never appeared, and no partial file is left.
+    assert not (out / "metrics.json").exists()
+    assert not [p.name for p in out.iterdir() if p.name.startswith("metrics.json")]
+    monkeypatch.setattr(os, "replace", real_replace)
+    result = invoke(*args)
+    assert result.exit_code == 0, result.output
+    assert json.loads((out / "metrics.json").read_text())["schema"] == RUN_SCHEMA
+
+
+def test_a_pickled_checkpoint_is_refused_without_torchs_warning(setup, tmp_path: Path, recwarn):
+    import pickle
+
+    import torch
+
+    path = tmp_path / "pickled.pt"
+    path.write_bytes(pickle.dumps({"models": {"depth": torch.zeros(2)}}))
+    result = invoke("run", "--checkpoint", path, "--manifest", setup["manifest"], "--out", tmp_path / "e")
+    assert_one_error_line(result, str(path), "refused: not a plain weights file")
+    assert not [w for w in recwarn if issubclass(w.category, UserWarning)], [str(w.message) for w in recwarn]
