@@ -31,7 +31,7 @@ from prism.pipeline.cli import app as data_app
 from prism.pipeline.demo import app as demo_app
 from prism.train.cli.eval import app as eval_app
 from prism.train.cli.train import app as train_app
-from tests.cli_errors import assert_one_error_line
+from tests.cli_errors import assert_one_error_line, assert_only_error_line
 from tests.pipeline.ingest_fixtures import write_layout
 from tests.train.fixtures import make_manifest, make_store
 
@@ -304,6 +304,13 @@ CASES = [
          "camera.yaml: field 'width' must be a positive integer"),
     Case("data-ingest-camera-unknown-model", camera_yaml(PINHOLE.format(w=10).replace("pinhole", "fisheye62")),
          "unknown camera model 'fisheye62'"),
+    Case("data-ingest-camera-principal-point-outside",
+         camera_yaml(PINHOLE.format(w=10).replace("cx: 1\ncy: 1", "cx: 99999\ncy: -5000")),
+         ("camera.yaml: the camera maps only 0.0% of the stored", "not a calibration of these frames")),
+    Case("data-ingest-camera-focal-length-1e308", camera_yaml(PINHOLE.format(w=10).replace("fx: 1\n", "fx: 1e308\n")),
+         "camera.yaml: the camera maps only 0.0% of the stored"),
+    Case("data-ingest-camera-k1-1e30", camera_yaml(PINHOLE.format(w=10) + "k1: 1e30\n"),
+         "camera.yaml: the camera maps only 0.0% of the stored"),
     # prism-data ingest: malformed raw files (CSV, TUM-like pose text, TIFF, XML, JSON, video)
     Case("data-ingest-hyperkvasir-csv-malformed",
          broken_raw("hyperkvasir", "video-labels.csv", 'a,b\n"unterminated\n1,2,3,4\n'),
@@ -545,6 +552,52 @@ def test_the_catalogue_covers_every_command():
     commands |= {f"eval-{name}" for name in EVAL_COMMANDS} | {"train", "demo"}
     uncovered = sorted(c for c in commands if not any(i.startswith(c + "-") for i in ids))
     assert not uncovered, f"commands without a bad-input case: {uncovered}"
+
+
+# --- numbers that are not numbers (issue 16, section 9) ---------------------------------------------
+
+#: The positional arguments each prism-data command needs before its options are looked at.
+DATA_POSITIONALS = {"synth": lambda tmp: ["c3vd", str(tmp / "out")], "ingest": lambda tmp: ["c3vd"],
+                    "inspect": lambda tmp: [str(tmp)]}
+
+
+def _data_float_options() -> list[tuple[str, str]]:
+    """(command, option) for every float option of prism-data, from the command tree itself,
+    so that an option added later is checked too."""
+    found = []
+    for name, command in sorted(typer.main.get_command(data_app).commands.items()):
+        for param in command.params:
+            # typer describes each parameter's Python annotation (Optional[float] as float)
+            if getattr(getattr(param, "type_descriptor", None), "annotation", None) is float:
+                found.append((name, param.opts[0]))
+    return found
+
+
+def test_prism_data_has_the_float_options_checked_below():
+    assert {("synth", "--speed"), ("ingest", "--target-fps"), ("sample", "--min-motion"),
+            ("sample", "--target-motion"), ("stats", "--target-motion")} <= set(_data_float_options())
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", "-inf", "1e309"])
+@pytest.mark.parametrize("command, option", _data_float_options())
+def test_every_float_option_of_prism_data_refuses_non_finite_values(command, option, value, tmp_path):
+    """`prism-data synth --speed inf`, `ingest --target-fps nan`, `sample --min-motion inf`, ...:
+    one usage-error line naming the option, exit 2, before anything is read or written."""
+    argv = [command, *DATA_POSITIONALS.get(command, lambda t: [])(tmp_path), option, value]
+    result = runner.invoke(data_app, argv, prog_name="prism-data")
+    shown = "inf" if value == "1e309" else value  # float("1e309") is inf
+    line = assert_only_error_line(result, f"Invalid value for '{option}'")
+    # An option bounded below (--min-motion, min=0) refuses nan and -inf by its bound first.
+    assert (f"expected a finite number, got {shown}" in line
+            or "greater than or equal to" in line and value in ("nan", "-inf")), line
+    assert not any(tmp_path.iterdir())
+
+
+def test_ingest_threads_refuses_a_negative_count(tmp_path):
+    result = runner.invoke(data_app, ["ingest", "c3vd", "--out", str(tmp_path / "s.zarr"), "--threads", "-1"],
+                           prog_name="prism-data")
+    assert_only_error_line(result, "Invalid value for '--threads'", "greater than or equal to 0")
+    assert not (tmp_path / "s.zarr").exists()
 
 
 # --- the installed console scripts ----------------------------------------------------------------
