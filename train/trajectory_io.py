@@ -387,16 +387,17 @@ def associate_indices(
 
 
 def repeated_timestamps(traj: Trajectory) -> np.ndarray:
-    """Indices of the poses whose timestamp an earlier pose (in file order) already has.
+    """Indices of the poses whose timestamp a later pose (in file order) has again.
 
     A repeated timestamp with another pose makes the pairing ambiguous; `associate` uses the
-    first pose of each timestamp and leaves these out. Empty for a trajectory without timestamps.
+    last pose of each timestamp (the one evo 1.38's binary search pairs in the longer file)
+    and leaves these out. Empty for a trajectory without timestamps.
     """
     if traj.timestamps is None or len(traj) == 0:
         return np.zeros(0, dtype=np.int64)
-    _, first = np.unique(traj.timestamps, return_index=True)
+    _, first_from_end = np.unique(traj.timestamps[::-1], return_index=True)
     repeated = np.ones(len(traj), dtype=bool)
-    repeated[first] = False
+    repeated[len(traj) - 1 - first_from_end] = False
     return np.flatnonzero(repeated)
 
 
@@ -405,9 +406,10 @@ def associate(
 ) -> tuple[Trajectory, Trajectory]:
     """The poses of `ref` and `est` whose timestamps pair within `max_diff` seconds.
 
-    A timestamp that several poses of one file share pairs by its first pose; the later ones
-    are left out (`repeated_timestamps` names them, for a warning). evo keeps them, and pairs
-    each line of the shorter file on its own, so only files with repeated timestamps differ.
+    A timestamp that several poses of one file share pairs by its last pose; the earlier ones
+    are left out (`repeated_timestamps` names them, for a warning). In the longer file this is
+    the pose evo pairs too; in the shorter one evo pairs every line on its own (so one reference
+    pose twice), which only files with repeated timestamps can tell apart.
 
     Raises:
         InputError: either trajectory has no timestamps, or no timestamp pairs.

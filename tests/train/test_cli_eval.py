@@ -295,24 +295,24 @@ def test_traj_refuses_a_negative_max_diff(tmp_path):
 # --- bad input (issue 16, section 10) -------------------------------------------------------------
 
 
-def test_traj_warns_about_repeated_timestamps_and_uses_the_first_pose(tmp_path):
+def test_traj_warns_about_repeated_timestamps_and_uses_the_last_pose(tmp_path):
     gt, est = trajectories(n=20, seed=4)
     stamps = np.arange(len(gt)) / 30.0
     tio.write_tum(tmp_path / "gt.txt", gt, stamps)
-    # Line 6 (after the header) repeats line 5's timestamp with a pose rotated by 90 degrees.
+    # Line 6 (after the header) has a pose rotated by 90 degrees, and line 7 the same timestamp.
     turned = est[4].copy()
     turned[:3, :3] = turned[:3, :3] @ tio.quat_to_matrix([0.0, 0.0, np.sqrt(0.5), np.sqrt(0.5)])
-    doubled = np.concatenate([est[:5], turned[None], est[5:]])
-    tio.write_tum(tmp_path / "est.txt", doubled, np.concatenate([stamps[:5], stamps[4:5], stamps[5:]]))
+    doubled = np.concatenate([est[:4], turned[None], est[4:]])
+    tio.write_tum(tmp_path / "est.txt", doubled, np.concatenate([stamps[:4], stamps[4:5], stamps[4:]]))
     result = invoke("traj", "--gt", tmp_path / "gt.txt", "--est", tmp_path / "est.txt", "--json")
     assert result.exit_code == 0, result.output
     warnings = [line for line in result.stderr.splitlines() if line.startswith("warning:")]
     assert len(warnings) == 1, result.stderr
-    assert warnings[0].startswith(f"warning: {tmp_path / 'est.txt'}: 1 pose(s) repeat an earlier line's timestamp")
-    assert "line(s) 7" in warnings[0] and "the first pose of each timestamp is used" in warnings[0]
+    assert warnings[0].startswith(f"warning: {tmp_path / 'est.txt'}: 1 pose(s) have the timestamp of a later line")
+    assert "line(s) 6" in warnings[0] and "the last pose of each timestamp is used" in warnings[0]
     data = json.loads(result.stdout)
     assert data["files"]["n_matched"] == len(gt) and data["files"]["repeated_timestamps"] == {
-        str(tmp_path / "est.txt"): [7]}
+        str(tmp_path / "est.txt"): [6]}
     # The rotated pose was left out: the scores are those of the file without it.
     assert data["rot"]["max"] == pytest.approx(m.trajectory_metrics(gt, est)["rot"]["max"], rel=1e-9)
 

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from prism.pipeline.errors import InputError
 from prism.pipeline.maps import classical
 from prism.pipeline.store import Store
 from prism.train import trajectory_io
@@ -435,6 +436,22 @@ def test_predict_refuses_missing_or_changed_extractor_weights_naming_the_option(
     assert_one_error_line(result, str(dexined["weights"].resolve()), "has sha256", "weights of sha256 000000000000",
                           "pass --edges dexined:PATH")
     assert not (tmp_path / "p").exists()
+
+
+def test_the_checkpoints_lumnet_folder_is_found_again_by_the_hash_maps_recorded(tmp_path: Path):
+    from prism.pipeline.maps.learned import LUMNET_EXTRACTOR, SHADES_FILES, files_sha256, shades_files
+    from prism.train.predict import checkpoint_spec
+
+    folder = tmp_path / "shades"
+    folder.mkdir()
+    for i, name in enumerate(SHADES_FILES):  # only their hash is read here
+        (folder / name).write_bytes(bytes([i]) * 64)
+    trained = {"extractor": LUMNET_EXTRACTOR, "weights": str(folder), "parameters": {"output": "shading"},
+               "weights_sha256": files_sha256(shades_files(folder))[0]}
+    assert checkpoint_spec("ckpt.pt", "lum", trained) == f"lumnet:{folder}"
+    (folder / SHADES_FILES[0]).write_bytes(b"other weights")
+    with pytest.raises(InputError, match=r"has sha256 .* pass --lum lumnet:PATH to those weights"):
+        checkpoint_spec("ckpt.pt", "lum", trained)
 
 
 def test_predict_refuses_another_given_extractor_unless_allowed(setup, dexined, tmp_path: Path):

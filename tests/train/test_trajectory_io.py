@@ -208,3 +208,28 @@ def test_timestamps_that_do_not_associate_are_an_input_error():
     assert info.value.source == "est.txt"
     with pytest.raises(InputError, match="no timestamps"):
         tio.associate(a, tio.Trajectory(np.tile(np.eye(4), (3, 1, 1)), None, "k.txt"))
+
+
+def test_a_repeated_timestamp_pairs_by_its_last_line_as_evo_does_in_the_longer_file():
+    pytest.importorskip("evo")
+    from evo.core import sync
+    from evo.core.trajectory import PoseTrajectory3D
+
+    rng = np.random.default_rng(7)
+    ref_stamps = np.array([0.0, 0.1, 0.1, 0.2, 0.3, 0.4])  # lines 2 and 3 share 0.1 s
+    est_stamps = np.array([0.0, 0.1, 0.2, 0.3])
+    poses_ref, poses_est = random_poses(rng, 6), random_poses(rng, 4)
+    ref = tio.Trajectory(poses_ref, ref_stamps, "ref.tum", np.arange(2, 8))
+    np.testing.assert_array_equal(tio.repeated_timestamps(ref), [1])
+    assert ref.line(1) == "ref.tum:3"
+    ours_ref, ours_est = tio.associate(ref, tio.Trajectory(poses_est, est_stamps))
+    evo_ref, evo_est = sync.associate_trajectories(
+        PoseTrajectory3D(poses_se3=list(poses_ref), timestamps=ref_stamps),
+        PoseTrajectory3D(poses_se3=list(poses_est), timestamps=est_stamps))
+    np.testing.assert_allclose(ours_ref.poses, np.stack(evo_ref.poses_se3), atol=1e-12)
+    np.testing.assert_array_equal(ours_ref.lines, [2, 4, 5, 6])  # line 3 (repeated by line 4) is left out
+    # In the shorter file the repeat is left out too (evo would pair both lines with one pose).
+    short = tio.Trajectory(poses_est, [0.0, 0.1, 0.1, 0.2], "est.tum")
+    paired_ref, paired_est = tio.associate(tio.Trajectory(poses_ref, np.arange(6) * 0.1), short)
+    np.testing.assert_array_equal(paired_est.timestamps, [0.0, 0.1, 0.2])
+    np.testing.assert_allclose(paired_est.poses, poses_est[[0, 2, 3]])

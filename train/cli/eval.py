@@ -168,7 +168,7 @@ def traj(
     """ATE, RTE and ROT of an estimated trajectory against the reference.
 
     TUM files pair poses by timestamp (nearest within --max-diff, as evo); a timestamp that
-    several lines of one file share pairs by its first line (a warning names the others).
+    several lines of one file share pairs by its last line (a warning names the others).
     KITTI files pair by line, so they must be equally long. Lengths are in the files' unit, angles in degrees.
     """
     ref, traj_est, info = load_trajectory_pair(gt, est, _value(fmt), max_diff)
@@ -178,8 +178,8 @@ def traj(
     result = {**result, "files": info}
     for path, lines in info.get("repeated_timestamps", {}).items():
         shown = ", ".join(map(str, lines[:5])) + (f" and {len(lines) - 5} more" if len(lines) > 5 else "")
-        typer.echo(f"warning: {path}: {len(lines)} pose(s) repeat an earlier line's timestamp (line(s) {shown}); "
-                   "the first pose of each timestamp is used and these are left out", err=True)
+        typer.echo(f"warning: {path}: {len(lines)} pose(s) have the timestamp of a later line (line(s) {shown}); "
+                   "the last pose of each timestamp is used, as evo does, and these are left out", err=True)
     if as_json:
         typer.echo(json.dumps(result, indent=2))
     else:
