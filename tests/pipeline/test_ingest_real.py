@@ -206,10 +206,13 @@ def test_valid_mask_follows_the_real_endomapper_field_through_its_real_calibrati
     assert valid[inner].mean() > 0.99  # and all of it, away from the edge, is
 
 
-def test_real_c3vd_frame_ingests_with_the_real_calibration_poses_and_field_mask(shared_data, tmp_path):
+@pytest.mark.parametrize("size", [96, 128])
+def test_real_c3vd_frame_ingests_with_the_real_calibration_poses_and_field_mask(shared_data, tmp_path, size):
     """A C3VD sequence made of the real colour frame (moved inside the official field-of-view
     mask), the real occlusion mask, the first poses of the real pose.txt and depth codes that are
-    valid inside the field only; the real calibration file beside it."""
+    valid inside the field only; the real calibration file beside it. The frame's pale fold under
+    the light is static only in thin strips while this scope moves slowly: it must stay scene,
+    not be boxed out as burnt-in text, at any size (it was at 128 px in either stretch order)."""
     color = cv2.imread(str(_need(shared_data / "c3vd" / "frame" / "0000_color.png")))
     occlusion = cv2.imread(str(_need(shared_data / "c3vd" / "frame" / "0000_occlusion.png")), cv2.IMREAD_GRAYSCALE)
     fov = cv2.imread(str(_need(shared_data / "c3vd" / "calibration" / "mask.png")), cv2.IMREAD_GRAYSCALE) > 0
@@ -227,7 +230,7 @@ def test_real_c3vd_frame_ingests_with_the_real_calibration_poses_and_field_mask(
         assert cv2.imwrite(str(seq / f"{k:04d}_depth.tiff"), depth_code)
         assert cv2.imwrite(str(seq / f"{k:04d}_occlusion.png"), occlusion)
     (seq / "pose.txt").write_text("\n".join(pose_lines) + "\n")
-    out, size = tmp_path / "s.zarr", 96
+    out = tmp_path / "s.zarr"
     result = ingest("c3vd", "--root", root, "--out", out, "--size", size, "--workers", 1)
     assert result.exit_code == 0, result.stderr
     clip = Store(out).clip("c3vd-cecum_t1_a")
