@@ -130,6 +130,11 @@ def _differences(docs: Sequence[dict], names: Sequence[str]) -> list[str]:
     depth = {n: json.dumps(d["options"].get("depth"), sort_keys=True) for n, d in zip(names, docs)}
     if len(set(depth.values())) > 1:
         notes.append("the runs differ in depth options: " + "; ".join(f"{n} {v}" for n, v in depth.items()))
+    for name, doc in zip(names, docs):  # prism.train.map_record: a result the user let through, said again here
+        maps = (doc.get("inputs") or {}).get("maps")
+        if isinstance(maps, dict) and maps.get("verified") is False:
+            notes.append(f"{name} was scored on maps of another kind than its training maps (--allow-other-maps): "
+                         + "; ".join(maps.get("problems") or ["see its metrics.json"]))
     return notes
 
 

@@ -147,3 +147,16 @@ def test_load_run_refuses_other_json(tmp_path: Path):
     (tmp_path / "metrics.json").write_text(json.dumps({"schema": "something/1"}))
     with pytest.raises(InputError, match="not a prism-eval run result"):
         cmp.load_run(tmp_path)
+
+
+def test_a_run_scored_on_other_maps_is_named_in_the_notes(tmp_path: Path):
+    runs = [write_run(tmp_path / name, table) for name, table in ROWS.items()]
+    doc = json.loads((runs[2] / "metrics.json").read_text())
+    doc["inputs"] = {"maps": {"allow_other_maps": True, "verified": False,
+                              "problems": ["s.zarr/clips/c: has 'edge' maps made by classical-edges/2"]}}
+    (runs[2] / "metrics.json").write_text(json.dumps(doc))
+    result = runner.invoke(app, ["compare", *map(str, runs)])
+    assert result.exit_code == 0, result.output
+    warnings = [line for line in result.stderr.splitlines() if line.startswith("warning:")]
+    assert warnings == ["warning: prism was scored on maps of another kind than its training maps "
+                        "(--allow-other-maps): s.zarr/clips/c: has 'edge' maps made by classical-edges/2"]
