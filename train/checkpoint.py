@@ -1,9 +1,20 @@
 """Checkpoints: one file holding everything needed to rebuild and resume a run.
 
+What prism.train.loop writes (epoch checkpoints, last.pt, best-stage<S>.pt, stage<S>.pt):
+
     {"format": "prism-checkpoint/1", "version": ..., "config": {...}, "task": "depth_pose" | "edgenet",
-     "stage": "2", "models": {"depth": state_dict, "pose": state_dict}, "optimizer": ..., "scheduler": ...,
-     "epoch": completed epochs of the stage, "step": optimiser steps of the stage, "global_step": ...,
-     "rng": {"torch": ByteTensor, "loader": seed}, "best": {"metric": name, "value": float}}
+     "stage": "2", "models": {"depth": state_dict, "pose": state_dict}, "optimizer": state_dict,
+     "epoch": completed epochs of the stage, "step_in_epoch": steps into the next one,
+     "step": optimiser steps of the stage, "best": lowest validation value so far (inf without one),
+     "best_metric": its name or None, "rng": {"automask": ByteTensor, "jitter": ByteTensor},
+     "maps": what made each map the task reads (prism.train.map_record),
+     "record": the run's record as of this checkpoint (init spec and weight sha256s, the stages,
+               stage 3's start checkpoint and the rule that chose it; the `record` section of
+               config.yaml)}
+
+`init.pt` holds the networks before the first step: config, task, stage, models, step 0,
+maps and record, no optimiser. No checkpoint holds a non-finite weight or buffer: the loop
+checks with `first_nonfinite` before every write and stops the run instead.
 
 Written to a temporary file in the same folder and swapped in with `os.replace`, so a crash
 mid-write never leaves a truncated checkpoint. Loaded with `weights_only=True`: a checkpoint is
@@ -63,6 +74,22 @@ def link_checkpoint(source: Path, path: Path) -> None:
 
         shutil.copyfile(source, tmp)
     os.replace(tmp, path)
+
+
+def first_nonfinite(models: dict[str, dict[str, torch.Tensor]]) -> str | None:
+    """The name ("pose.decoder.net.3.bias") of the first floating-point tensor of `models`
+    ({network: state_dict}) holding a NaN or an infinity, or None when all are finite.
+
+    One host-device sync for all tensors, so it is cheap enough before every checkpoint.
+    """
+    named = [(f"{net}.{key}", t) for net, state in models.items() for key, t in state.items()
+             if torch.is_tensor(t) and t.is_floating_point()]
+    if not named:
+        return None
+    finite = torch.stack([torch.isfinite(t).all().to(named[0][1].device) for _, t in named])
+    if bool(finite.all()):
+        return None
+    return named[int((~finite).nonzero()[0, 0])][0]
 
 
 def load_weights_file(path: Path, map_location: str | torch.device = "cpu") -> Any:

@@ -10,7 +10,7 @@ with a default.
     loss:  {smoothness: 0.001, edge: 1.0, edge_loss: stage3, supervised_weight: 0.0}
     optim: {lr: 0.0001, batch_size: 12, epochs: 20, step_epochs: 15, gamma: 0.1}
     run:   {out: runs/prism, device: auto, seed: 0, stage: all, preset: prism}
-    record: {init: ..., stages: ...}   # written by the trainer, ignored when read back
+    record: {description, configuration, stages_run, init: {spec, files}, stages: {...}}  # the trainer's
 
 Every number must be finite: a NaN or infinite learning rate or loss weight only turns the
 weights into NaN, so it is refused with the key named. A run's `config.yaml` also holds a
@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Mapping
@@ -325,5 +326,16 @@ def from_dict(data: Mapping[str, Any], source: str = "config") -> TrainConfig:
     return merge(TrainConfig(), data, source).validate(source)
 
 
-def save_yaml(config: TrainConfig, path: Path) -> None:
-    Path(path).write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
+def save_yaml(config: TrainConfig, path: Path, record: Mapping[str, Any] | None = None) -> None:
+    """Write `config` (and, for a run's config.yaml, its `record` section) to `path` atomically.
+
+    A run rewrites its config.yaml as stages start and end: a reader (or a kill mid-write)
+    must see the previous file or the new one, never half of one.
+    """
+    path = Path(path)
+    data = config.to_dict()
+    if record is not None:
+        data[RECORD_SECTION] = dict(record)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(yaml.safe_dump(data, sort_keys=False))
+    os.replace(tmp, path)

@@ -8,6 +8,10 @@
 Extra input channels of a widened first convolution start from the mean RGB kernel (see
 prism.train.models.resnet.widen_first_conv). Every missing, unexpected, skipped or adapted key is
 reported in the returned lines; strict loading turns a missing or unexpected key into an error.
+
+`init_record` is what a run records of its start (config.yaml's record section and every
+checkpoint): the spec, or "random", and the sha256 of each weight file the spec reads, so that
+a result names the exact weights it grew from.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from torch import nn
 
 from prism.pipeline.errors import InputError
 from prism.train.checkpoint import load_checkpoint
+from prism.train.models.monodepth2 import FILES as MONODEPTH2_FILES
 from prism.train.models.monodepth2 import load_monodepth2
 from prism.train.models.resnet import load_torchvision_resnet
 
@@ -29,6 +34,31 @@ def parse_init(spec: str) -> tuple[str, Path]:
     if not sep or kind not in KINDS or not path:
         raise InputError("--init", f"{spec!r}: expected KIND:PATH with KIND one of {', '.join(KINDS)}")
     return kind, Path(path)
+
+
+def weight_files(spec: str) -> list[Path]:
+    """The files `initialise(task, spec)` reads: Monodepth2's four (for the depth/pose task), else the one file."""
+    kind, path = parse_init(spec)
+    return [path / name for name in MONODEPTH2_FILES] if kind == "monodepth2" else [path]
+
+
+def init_record(spec: str | None) -> dict:
+    """{"spec": spec or "random", "files": {absolute path: sha256}} of the weights a run starts from.
+
+    Raises:
+        InputError: a weight file cannot be read.
+    """
+    from prism.pipeline.maps.extractors import file_sha256
+
+    if spec is None:
+        return {"spec": "random", "files": {}}
+    files = {}
+    for path in weight_files(spec):
+        try:
+            files[str(path.resolve())] = file_sha256(path)
+        except OSError as exc:
+            raise InputError(path, f"cannot read the --init weights ({exc.strerror or exc})") from None
+    return {"spec": spec, "files": files}
 
 
 def random_init_warning(config, init: str | None) -> str | None:

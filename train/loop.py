@@ -2,15 +2,29 @@
 
 Run folder:
 
-    <out>/config.yaml                 the full config of the run
+    <out>/config.yaml                 the full config of the run, and its `record` section
     <out>/metrics.jsonl               one line per log interval and per validation
     <out>/checkpoints/stage2_epoch001.pt ...
-    <out>/stage2.pt, stage3.pt        the final weights of each stage (stage 3 starts from stage2.pt)
+    <out>/stage2.pt, stage3.pt        the final weights of each stage
     <out>/init.pt                     the networks before the first step (weights only)
     <out>/last.pt                     the latest state (end of every epoch, and on Ctrl-C)
-    <out>/best.pt                     best validation (loss, or depth abs_rel when ground truth exists;
-                                      the checkpoint's "best_metric" names which, see prism.train.validate)
+    <out>/best-stage2.pt, best-stage3.pt
+                                      each stage's best validation (with a validation manifest: loss,
+                                      or depth abs_rel when ground truth exists; the checkpoint's
+                                      "best_metric" names which, see prism.train.validate)
     <out>/tensorboard/                TensorBoard events, when the optional package is installed
+
+Stage 3 of a `--stage all` run starts from stage 2's best-stage2.pt when a validation manifest
+chose one, else from stage 2's last weights (stage2.pt); the rule, the file and its sha256 are
+recorded. The record (config.yaml's `record` section, and the `record` entry of every
+checkpoint) says what the run is (e.g. a Table 3 row), the init (spec, or "random", and the
+sha256 of each weight file read), and per stage: what it trains, whether the edge-guided loss
+is on, its best checkpoint, whether it finished, and stage 3's start.
+
+Non-finite numbers: a step whose loss or gradients are not finite is skipped (logged as
+`skipped_step`); `run.max_bad_steps` of them in a row, or networks whose weights or buffers are
+no longer finite, stop the run with a TrainingError naming the step, and no checkpoint holding
+them is written: the last one written stays the last good one.
 
 Determinism: the data order of epoch e is a permutation drawn from a generator seeded with
 seed + e (and the stage); colour jitter and automask noise come from generators whose states are
@@ -20,6 +34,7 @@ where the run stopped.
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import math
@@ -35,7 +50,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from prism.pipeline.errors import InputError, PrismError
-from prism.train.checkpoint import link_checkpoint, load_checkpoint, save_checkpoint
+from prism.train.checkpoint import first_nonfinite, link_checkpoint, load_checkpoint, save_checkpoint
 from prism.train.config import TrainConfig, from_dict, save_yaml
 from prism.train.board import open_board, preview_disparity
 from prism.train.data import Batch, ManifestDataset, collate
@@ -49,7 +64,12 @@ log = logging.getLogger(__name__)
 
 
 class TrainingError(PrismError):
-    """Training cannot go on (e.g. too many non-finite losses in a row)."""
+    """Training cannot go on (too many non-finite steps in a row, weights no longer finite).
+
+    Exit code 1, not 2: every input passed its checks; the run failed while training.
+    """
+
+    exit_code = 1
 
 
 def lr_at_epoch(config: TrainConfig, epoch: int) -> float:
@@ -125,10 +145,12 @@ class Trainer:
         manifest: the loaded training manifest.
         val_manifest: optional loaded validation manifest.
         on_log: called with every metrics record (the CLI updates its progress bar).
+        record: entries the caller adds to the run's record (e.g. "official_test_clips", see
+            prism.manifests.official); the trainer's own keys win.
     """
 
     def __init__(self, config: TrainConfig, manifest: Any, val_manifest: Any = None,
-                 on_log: Callable[[dict[str, Any]], None] | None = None):
+                 on_log: Callable[[dict[str, Any]], None] | None = None, record: dict[str, Any] | None = None):
         self.config = config
         self.manifest = manifest
         self.val_manifest = val_manifest
@@ -146,6 +168,10 @@ class Trainer:
         self._board = None
         self._resume_payload: dict[str, Any] | None = None
         self._maps_records: dict[tuple[str, ...], dict[str, Any]] = {}
+        #: What the run did so far (see the module docstring); in config.yaml and every checkpoint.
+        self.record: dict[str, Any] = {}
+        self._caller_record = dict(record or {})
+        self._last_good = "none"  # the last checkpoint written, named in a TrainingError
 
     # --- pieces ------------------------------------------------------------------------------
 
@@ -197,6 +223,7 @@ class Trainer:
             "best_metric": state.best_metric,
             "rng": {name: g.get_state() for name, g in generators.items()},
             "maps": self._maps_record(task),
+            "record": copy.deepcopy(self.record),
         }
 
     def _maps_record(self, task) -> dict[str, Any]:
@@ -209,13 +236,42 @@ class Trainer:
         return self._maps_records[names]
 
     def _save(self, payload: dict[str, Any], *names: str) -> None:
-        """Write `payload` once under the first name; the other names link to the same file."""
+        """Write `payload` once under the first name; the other names link to the same file.
+
+        Raises:
+            TrainingError: a weight or buffer of the payload is not finite (nothing is written).
+        """
+        self._check_finite(payload["models"], payload["stage"], payload["step"])  # on every rank: all stop
         if not self.dist.is_main:
             return
         first = self.out / names[0]
         save_checkpoint(payload, first)
         for name in names[1:]:
             link_checkpoint(first, self.out / name)
+        shown = "last.pt" if "last.pt" in names else names[0]
+        self._last_good = f"{shown} (stage {payload['stage']}, step {payload['step']})"
+        self._write_config()
+
+    def _check_finite(self, models: dict[str, dict[str, torch.Tensor]], stage: str, step: int) -> None:
+        bad = first_nonfinite(models)
+        if bad is not None:
+            raise TrainingError(
+                f"stage {stage}, after step {step}: {bad} is no longer finite (lower the learning rate, "
+                f"now {self.config.optim.lr:g}, or check the data); stopped without writing it, so the last "
+                f"good checkpoint stays: {self._last_good}")
+
+    def _write_config(self) -> None:
+        if self.dist.is_main:
+            save_yaml(self.config, self.out / "config.yaml", self.record)
+
+    def _new_record(self, init: str | None) -> dict[str, Any]:
+        from prism.train.presets import configuration_of, run_description
+
+        return {**copy.deepcopy(self._caller_record),
+                "description": run_description(self.config), "configuration": configuration_of(self.config),
+                "stages_planned": stages_of(self.config), "stages_run": [],
+                # the files and their sha256 once they are read (_initial_weights)
+                "init": {"spec": init or "random", "files": {}}, "stages": {}}
 
     # --- running -----------------------------------------------------------------------------
 
@@ -224,12 +280,18 @@ class Trainer:
         # Checked before anything is written, so a mistaken --resume changes nothing.
         resume_payload = self.resume_state() if resume else None
         self.out.mkdir(parents=True, exist_ok=True)
+        # The init spec fills the first stage run here; stage 3 after stage 2 starts from stage 2's
+        # best or last checkpoint (_stage3_start).
+        init = init if init is not None else self.config.model.init
+        self.record = self._new_record(init)
+        if resume_payload is not None:
+            # A checkpoint written before records existed has none: the run's record starts now.
+            self.record = copy.deepcopy(resume_payload.get("record") or self.record)
+            self._last_good = f"last.pt (stage {resume_payload['stage']}, step {resume_payload['step']})"
         if self.dist.is_main:
-            save_yaml(self.config, self.out / "config.yaml")
+            self._write_config()
             self._board = open_board(self.out, self.config.run.tensorboard, self.config.run.image_every)
         summary: dict[str, Any] = {"stages": {}}
-        # The init spec fills the first stage run here; stage 3 after stage 2 starts from stage2.pt.
-        init = init if init is not None else self.config.model.init
         previous_interrupt = signal.getsignal(signal.SIGINT)
         signal.signal(signal.SIGINT, self._on_sigint)
         try:
@@ -274,15 +336,54 @@ class Trainer:
         log.warning("interrupt: saving last.pt after this step (Ctrl-C again to abort)")
 
     def _initial_weights(self, task, stage: str, init: str | None) -> None:
-        from prism.train.init import initialise
+        """Fill a fresh stage's networks: the init spec for the run's first stage, stage 2's
+        chosen checkpoint for stage 3 after it; records what was read (with sha256)."""
+        from prism.train.init import init_record, initialise
 
-        if stage == "3" and init is None and (self.out / "stage2.pt").is_file():
-            init = f"checkpoint:{self.out / 'stage2.pt'}"
+        entry = self.record["stages"][stage]
+        if stage == "3" and init is None:
+            start = self._stage3_start()
+            if start is None:
+                raise InputError("--init", "stage 3 needs stage-2 weights: run stage 2 first or pass "
+                                           "--init checkpoint:FILE")
+            path, entry["start"] = start
+            init = f"checkpoint:{path}"
+            for line in initialise(task, init):
+                log.info(line)
+            return
         if init is not None:
             for line in initialise(task, init):
                 log.info(line)
-        elif stage == "3":
-            raise InputError("--init", "stage 3 needs stage-2 weights: run stage 2 first or pass --init checkpoint:FILE")
+        self.record["init"] = init_record(init)
+        if stage == "3":  # stage 3 alone: it starts from the --init weights
+            files = self.record["init"]["files"]
+            entry["start"] = {"rule": f"--init {init} (a stage-3 run alone)", **(
+                {"checkpoint": next(iter(files)), "sha256": next(iter(files.values()))} if len(files) == 1
+                else {"files": dict(files)})}
+
+    def _stage3_start(self) -> tuple[Path, dict[str, Any]] | None:
+        """The stage-2 checkpoint stage 3 of this run starts from, and its record: the rule that
+        chose it, the file, its sha256 and its step. None when stage 2 left none.
+
+        The rule: stage 2's best (best-stage2.pt) when a validation manifest chose one, else
+        stage 2's last weights (stage2.pt), and the record says why.
+        """
+        from prism.pipeline.maps.extractors import file_sha256
+
+        stage2 = self.record["stages"].get("2", {})
+        best, last = self.out / "best-stage2.pt", self.out / "stage2.pt"
+        if self.val_manifest is not None and best.is_file() and "best" in stage2:
+            path, step = best, stage2["best"]["step"]
+            rule = (f"best-stage2.pt: stage 2's checkpoint with the lowest {stage2['best']['metric']} on the "
+                    "validation manifest")
+        elif last.is_file():
+            path, step = last, stage2.get("steps")
+            why = ("no validation value of stage 2 was finite" if self.val_manifest is not None
+                   else "no --val-manifest, so no best to choose")
+            rule = f"stage2.pt: stage 2's last weights ({why})"
+        else:
+            return None
+        return path, {"rule": rule, "checkpoint": str(path.resolve()), "sha256": file_sha256(path), "step": step}
 
     def _run_stage(self, stage: str, payload: dict[str, Any] | None, init: str | None) -> dict[str, Any]:
         cfg = self.config
@@ -290,13 +391,20 @@ class Trainer:
         torch.manual_seed(seed + _stage_rank(stage))
         task = build_task(cfg, stage).to(self.device)
         if payload is None:
+            self.record["stages"][stage] = {
+                "finished": False,
+                "trains": [name for name, m in task.models().items() if any(p.requires_grad for p in m.parameters())],
+                "edge_guided_loss": bool(getattr(task, "uses_edge_loss", False)),
+            }
             self._initial_weights(task, stage, init)
-            if stage == stages_of(cfg)[0] and self.dist.is_main:
+            self._write_config()
+            if stage == stages_of(cfg)[0]:
                 # The networks before any step (weights only): evaluating it next to the trained
                 # run shows what training changed.
-                save_checkpoint({"config": cfg.to_dict(), "task": task.task_name, "stage": stage,
-                                 "models": {n: m.state_dict() for n, m in task.models().items()},
-                                 "step": 0, "epoch": 0, "maps": self._maps_record(task)}, self.out / "init.pt")
+                self._save({"config": cfg.to_dict(), "task": task.task_name, "stage": stage,
+                            "models": {n: m.state_dict() for n, m in task.models().items()},
+                            "step": 0, "epoch": 0, "maps": self._maps_record(task),
+                            "record": copy.deepcopy(self.record)}, "init.pt")
         dataset = self._dataset(self.manifest, task)
         if len(dataset) == 0:
             raise InputError(self.manifest.path, "manifest has no samples")
@@ -326,6 +434,7 @@ class Trainer:
                                payload.get("best_metric"))
             for name, g in generators.items():
                 g.set_state(payload["rng"][name])
+        params = [p for group in optimizer.param_groups for p in group["params"]]
         bad_in_row = 0
         last_losses: dict[str, float] = {}
         max_steps = cfg.optim.max_steps
@@ -359,19 +468,27 @@ class Trainer:
                     out = model(batch, generators["automask"], generators["jitter"])
                 loss = out["loss"]
                 state.step_in_epoch += 1
-                # One scalar sync per step: a non-finite loss must not reach the weights.
-                if not bool(torch.isfinite(loss)):
+                optimizer.zero_grad(set_to_none=True)
+                # Backward before the check: under DDP every rank must take part in the gradients'
+                # all-reduce, and a rank's non-finite loss reaches every rank's gradients.
+                loss.backward()
+                grads = [p.grad for p in params if p.grad is not None]
+                norm = torch.nn.utils.get_total_norm(grads) if grads else torch.zeros((), device=loss.device)
+                # One scalar sync per step: a non-finite loss or gradient must not reach the weights
+                # (a gradient norm that overflows is treated as non-finite: its step would be as wild).
+                if not bool(torch.isfinite(loss.detach()) & torch.isfinite(norm)):
                     bad_in_row += 1
+                    reason = "non-finite loss" if not bool(torch.isfinite(loss.detach())) else "non-finite gradients"
                     self._write_record({"kind": "skipped_step", "stage": stage, "epoch": state.epoch,
-                                        "step": state.step, "reason": "non-finite loss", "in_a_row": bad_in_row})
-                    if bad_in_row >= cfg.run.max_bad_steps:
-                        raise TrainingError(f"{bad_in_row} non-finite losses in a row at step {state.step}; "
-                                            "lower the learning rate or check the data")
+                                        "step": state.step, "reason": reason, "in_a_row": bad_in_row})
                     optimizer.zero_grad(set_to_none=True)
+                    # A forward in train mode updates BatchNorm's statistics, skipped step or not.
+                    self._check_finite({n: m.state_dict() for n, m in task.models().items()}, stage, state.step)
+                    if bad_in_row >= cfg.run.max_bad_steps:
+                        raise TrainingError(f"{bad_in_row} steps in a row with a non-finite loss or gradients at "
+                                            f"step {state.step}; lower the learning rate or check the data")
                     continue
                 bad_in_row = 0
-                optimizer.zero_grad(set_to_none=True)
-                loss.backward()
                 optimizer.step()
                 state.step += 1
                 window_steps += 1
@@ -399,9 +516,17 @@ class Trainer:
                 state.step_in_epoch = 0
             result = self._validate(task, stage, state, val_plan)
             names = [f"checkpoints/stage{stage}_epoch{state.epoch:03d}.pt", "last.pt"]
+            entry = self.record["stages"][stage]
             if result is not None and result.value < state.best:
                 state.best, state.best_metric = result.value, result.metric
-                names.append("best.pt")
+                names.append(f"best-stage{stage}.pt")  # one per stage: stage 3 must not replace stage 2's
+                entry["best"] = {"checkpoint": f"best-stage{stage}.pt", "metric": result.metric,
+                                 "value": float(result.value), "epoch": state.epoch, "step": state.step}
+            if state.epoch >= cfg.optim.epochs or (max_steps and state.step >= max_steps):
+                # This save is the stage's last: its record says so (stage<S>.pt shares its bytes).
+                entry.update(finished=True, epochs=state.epoch, steps=state.step, checkpoint=f"stage{stage}.pt")
+                if stage not in self.record["stages_run"]:
+                    self.record["stages_run"].append(stage)
             payload_now = self._payload(task, optimizer, state, generators)
             self._save(payload_now, *names)
         if self.dist.is_main:  # the state of the last save above: share its bytes

@@ -61,3 +61,31 @@ def preset_overrides(name: str) -> dict:
 def preset_config(name: str, base: TrainConfig | None = None) -> TrainConfig:
     """`base` (default: all defaults) with preset `name` applied."""
     return merge(base or TrainConfig(), preset_overrides(name), source=f"preset {name}")
+
+
+def configuration_of(config: TrainConfig) -> str | None:
+    """The input configuration (baseline, pe, ..., dlpl) that `config`'s maps make, or None (EdgeNet,
+    or maps no configuration of the paper uses). Read from the maps, not the preset's name, so that
+    a config file that changed them is described as what it trains."""
+    if config.run.stage == "1":
+        return None
+    maps = (tuple(config.model.depth_maps), tuple(config.model.pose_maps))
+    return next((name for name, inputs in _INPUTS.items() if inputs == maps), None)
+
+
+def run_description(config: TrainConfig) -> str:
+    """One line saying what a run trains, for its config.yaml's record (e.g. the Table 3 row)."""
+    if config.run.stage == "1":
+        return "EdgeNet (DexiNed) on fold labels: stage 1"
+    name = configuration_of(config)
+    inputs = f"input configuration {name}" if name else (
+        f"inputs DepthNet RGB+{'+'.join(config.model.depth_maps) or 'nothing'}, "
+        f"PoseNet RGB+{'+'.join(config.model.pose_maps) or 'nothing'}")
+    joint = " with the joint edge loss (both networks trained with it in stage 2)" \
+        if config.loss.edge_loss == "joint" else ""
+    if config.run.stage == "all":
+        row = "" if joint else ": the paper's Table 3 row marked with a dagger"
+        return f"{inputs}{joint} followed by stage 3 (PoseNet refined with the edge-guided loss, DepthNet frozen){row}"
+    if config.run.stage == "3":
+        return f"stage 3 alone of {inputs}{joint} (PoseNet refined with the edge-guided loss, DepthNet frozen)"
+    return f"{inputs}{joint}, stage 2 alone"

@@ -1,4 +1,4 @@
-"""Validation at the end of an epoch: the number best.pt is chosen by.
+"""Validation at the end of an epoch: the number each stage's best-stage<S>.pt is chosen by.
 
 Two measures, computed over every sample of the validation manifest:
 
@@ -36,7 +36,7 @@ class Validation:
     """One validation pass.
 
     Attributes:
-        metric: the name best.pt is chosen by ("val_abs_rel" or "val_loss"); lower is better.
+        metric: the name best-stage<S>.pt is chosen by ("val_abs_rel" or "val_loss"); lower is better.
         value: its value.
         scalars: every number computed (val_loss, val_abs_rel, val_rmse, ...), for metrics.jsonl.
     """

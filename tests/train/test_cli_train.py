@@ -13,6 +13,7 @@ from prism.train.checkpoint import load_checkpoint
 from prism.train.cli.train import app, build_config
 from prism.train.config import from_dict
 from tests.train.fixtures import make_manifest, make_store
+from tests.cli_errors import assert_one_error_line as assert_error_line
 from tests.cli_errors import assert_only_error_line as assert_one_error_line
 
 runner = CliRunner()
@@ -87,3 +88,78 @@ def test_a_config_file_with_an_unknown_key_names_file_and_key(store, tmp_path: P
     config.write_text("optim:\n  learning_rate: 0.1\n")
     result = invoke("--manifest", manifest.path, "--preset", "dl", "--config", config, "--out", tmp_path / "run")
     assert_one_error_line(result, "cfg.yaml", "unknown key optim.learning_rate")
+
+
+def _old_run(folder: Path) -> dict[str, bytes]:
+    """A run folder as an earlier run left it; returns {relative path: bytes} to compare with later."""
+    files = {"config.yaml": b"run:\n  preset: dl\n", "metrics.jsonl": b'{"kind": "train", "old": true}\n',
+             "last.pt": b"old weights", "checkpoints/stage2_epoch009.pt": b"old epoch"}
+    for name, data in files.items():
+        (folder / name).parent.mkdir(parents=True, exist_ok=True)
+        (folder / name).write_bytes(data)
+    return files
+
+
+def _contents(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def test_an_existing_run_folder_is_refused_without_resume_or_overwrite(store, tmp_path: Path):
+    manifest = make_manifest(store, tmp_path / "m.json")
+    out = tmp_path / "run"
+    old = _old_run(out)
+    result = invoke("--manifest", manifest.path, "--preset", "dl", "--device", "cpu", "--out", out)
+    assert_one_error_line(result, str(out), "already holds a run", "--resume", "--overwrite")
+    assert _contents(out) == old  # nothing mixed in, nothing replaced
+
+
+def test_overwrite_with_resume_is_refused(store, tmp_path: Path):
+    manifest = make_manifest(store, tmp_path / "m.json")
+    out = tmp_path / "run"
+    old = _old_run(out)
+    result = invoke("--manifest", manifest.path, "--preset", "dl", "--device", "cpu", "--out", out,
+                    "--resume", "--overwrite")
+    assert_one_error_line(result, "--overwrite", "cannot be combined with --resume")
+    assert _contents(out) == old
+
+
+def test_overwrite_of_a_folder_without_config_yaml_is_refused(store, tmp_path: Path):
+    manifest = make_manifest(store, tmp_path / "m.json")
+    out = tmp_path / "thesis"
+    out.mkdir()
+    (out / "notes.txt").write_text("not a run")
+    result = invoke("--manifest", manifest.path, "--preset", "dl", "--device", "cpu", "--out", out, "--overwrite")
+    assert_one_error_line(result, str(out), "holds no config.yaml", "--overwrite empties run folders only")
+    assert _contents(out) == {"notes.txt": b"not a run"}
+
+
+def test_a_file_as_the_run_folder_is_refused(store, tmp_path: Path):
+    manifest = make_manifest(store, tmp_path / "m.json")
+    (tmp_path / "run").write_text("a file")
+    result = invoke("--manifest", manifest.path, "--preset", "dl", "--device", "cpu", "--out", tmp_path / "run")
+    assert_one_error_line(result, str(tmp_path / "run"), "exists and is not a folder")
+
+
+def test_overwrite_empties_the_old_run_before_training(store, tmp_path: Path):
+    manifest = make_manifest(store, tmp_path / "m.json")
+    out = tmp_path / "run"
+    _old_run(out)
+    result = invoke("--manifest", manifest.path, "--preset", "dl", "--max-steps", 1, "--workers", 0,
+                    "--device", "cpu", "--out", out, "--no-tensorboard", "--overwrite")
+    assert result.exit_code == 0, result.output
+    assert not (out / "checkpoints" / "stage2_epoch009.pt").exists()
+    records = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines()]
+    assert records and not any(r.get("old") for r in records)  # the old run's lines are gone, not appended to
+    assert load_checkpoint(out / "last.pt")["step"] == 1
+
+
+def test_weights_blown_up_by_the_learning_rate_stop_with_one_line_and_exit_1(store, tmp_path: Path):
+    manifest = make_manifest(store, tmp_path / "m.json")
+    out = tmp_path / "run"
+    result = invoke("--manifest", manifest.path, "--preset", "dl", "--batch-size", 2, "--lr", 1e30, "--workers", 0,
+                    "--device", "cpu", "--out", out, "--no-tensorboard")
+    assert result.exit_code == 1
+    line = assert_error_line(result, ("stage 2, after step 1:", "is no longer finite", "init.pt (stage 2, step 0)"))
+    assert "learning rate" in line
+    assert not (out / "last.pt").exists() and not (out / "stage2.pt").exists()
+    assert {p.name for p in out.rglob("*.pt")} == {"init.pt"}

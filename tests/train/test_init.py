@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import pytest
@@ -9,30 +10,11 @@ import torch
 
 from prism.pipeline.errors import InputError
 from prism.train.checkpoint import save_checkpoint
-from prism.train.init import initialise
-from prism.train.models.depth_decoder import DepthDecoder
-from prism.train.models.pose_decoder import PoseDecoder
+from prism.train.init import init_record, initialise
 from prism.train.models.resnet import ResNet
 from prism.train.presets import preset_config
 from prism.train.task import DepthPoseTask
-
-ENC18 = (64, 64, 128, 256, 512)
-
-
-def _monodepth2_folder(folder: Path) -> dict[str, dict]:
-    """Monodepth2's four mono_640x192 files, with its key names, built from our own modules."""
-    folder.mkdir()
-    torch.manual_seed(4)
-    files = {
-        "encoder.pth": {f"encoder.{k}": v for k, v in ResNet(18, 3, num_classes=1000).state_dict().items()},
-        "depth.pth": DepthDecoder(ENC18).state_dict(),
-        "pose_encoder.pth": {f"encoder.{k}": v for k, v in ResNet(18, 6, num_classes=1000).state_dict().items()},
-        "pose.pth": PoseDecoder(ENC18).state_dict(),
-    }
-    files["encoder.pth"].update(height=192, width=640, use_stereo=False)
-    for name, state in files.items():
-        torch.save(state, folder / name)
-    return files
+from tests.train.monodepth2_files import monodepth2_folder as _monodepth2_folder
 
 
 @pytest.fixture(scope="module")
@@ -138,3 +120,25 @@ def test_an_init_spec_without_a_known_kind_is_a_clear_error(dlpe_task):
         initialise(dlpe_task, "mono:x")
     with pytest.raises(InputError, match=r"/nonexistent/folder: Monodepth2 weights folder not found"):
         initialise(dlpe_task, "monodepth2:/nonexistent/folder")
+
+
+def test_init_record_of_a_monodepth2_folder_holds_the_sha256_of_its_four_files(tmp_path: Path):
+    _monodepth2_folder(tmp_path / "mono_640x192")
+    record = init_record(f"monodepth2:{tmp_path / 'mono_640x192'}")
+    names = ("encoder.pth", "depth.pth", "pose_encoder.pth", "pose.pth")
+    files = {str((tmp_path / "mono_640x192" / n).resolve()): n for n in names}
+    assert record["spec"] == f"monodepth2:{tmp_path / 'mono_640x192'}" and set(record["files"]) == set(files)
+    for path, digest in record["files"].items():
+        assert digest == hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+@pytest.mark.parametrize("kind", ["resnet", "checkpoint", "dexined"])
+def test_init_record_of_one_file_holds_its_sha256(tmp_path: Path, kind: str):
+    path = tmp_path / f"{kind}.pth"
+    path.write_bytes(f"the weights of {kind}".encode())
+    assert init_record(f"{kind}:{path}") == {
+        "spec": f"{kind}:{path}", "files": {str(path.resolve()): hashlib.sha256(path.read_bytes()).hexdigest()}}
+
+
+def test_init_record_of_random_weights_says_random():
+    assert init_record(None) == {"spec": "random", "files": {}}

@@ -12,7 +12,7 @@ import torch
 import zarr
 
 from prism.pipeline.errors import InputError
-from prism.train.checkpoint import load_checkpoint
+from prism.train.checkpoint import first_nonfinite, load_checkpoint
 from prism.train.config import from_dict
 from prism.train.data import ManifestDataset, collate
 from prism.train.loop import Trainer, TrainingError, lr_at_epoch
@@ -139,15 +139,20 @@ def test_checkpoint_holds_config_and_rebuilds_the_model(manifest, tmp_path: Path
 
 
 class _PoisonedTask(DepthPoseTask):
-    """Fault injection: the loss of chosen calls becomes NaN (as a numerical blow-up would)."""
+    """Fault injection on chosen calls: the loss becomes NaN (as a numerical blow-up would), or,
+    with `poison = "gradient"`, the loss stays finite and its gradient is NaN."""
 
     poisoned_calls: set[int] = set()
+    poison = "loss"
 
     def step_losses(self, batch, generator=None, jitter_generator=None):
         out = super().step_losses(batch, generator, jitter_generator)
         self.calls = getattr(self, "calls", 0) + 1
-        if self.calls in self.poisoned_calls:
+        if self.calls in self.poisoned_calls and self.poison == "loss":
             out["loss"] = out["loss"] * float("nan")
+        elif self.calls in self.poisoned_calls:
+            weight = self.pose.decoder.net[3].bias
+            out["loss"] = out["loss"] + torch.sqrt(weight * 0).sum()  # adds 0; d/dw = 0 / (2 sqrt(0)) = NaN
         return out
 
 
@@ -166,8 +171,36 @@ def test_many_nonfinite_losses_in_a_row_stop_the_run(manifest, tmp_path: Path, m
     monkeypatch.setattr("prism.train.loop.build_task", lambda config, stage: _PoisonedTask(config, stage))
     config = _config("baseline", tmp_path / "run", epochs=3)
     config = replace(config, run=replace(config.run, max_bad_steps=3))
-    with pytest.raises(TrainingError, match="3 non-finite losses in a row"):
+    with pytest.raises(TrainingError, match="3 steps in a row with a non-finite loss or gradients at step 0"):
         Trainer(config, manifest).run()
+
+
+def test_a_step_with_nonfinite_gradients_is_skipped_and_no_checkpoint_holds_nan(small_manifest, tmp_path: Path,
+                                                                               monkeypatch):
+    monkeypatch.setattr(_PoisonedTask, "poisoned_calls", {1})
+    monkeypatch.setattr(_PoisonedTask, "poison", "gradient")
+    monkeypatch.setattr("prism.train.loop.build_task", lambda config, stage: _PoisonedTask(config, stage))
+    summary = Trainer(_config("baseline", tmp_path / "run", epochs=1), small_manifest).run()
+    records = [json.loads(line) for line in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [(r["kind"], r.get("reason")) for r in records] == [("skipped_step", "non-finite gradients"), ("train", None)]
+    assert summary["stages"]["2"]["steps"] == 1
+    for name in ("stage2.pt", "last.pt", "checkpoints/stage2_epoch001.pt"):
+        assert first_nonfinite(load_checkpoint(tmp_path / "run" / name)["models"]) is None, name
+
+
+def test_weights_that_turn_nonfinite_stop_the_run_and_keep_the_last_good_checkpoint(small_manifest, tmp_path: Path):
+    # Epoch 1 trains as usual; epoch 2 runs at a learning rate that blows the weights up.
+    config = _config("baseline", tmp_path / "run", epochs=1)
+    Trainer(config, small_manifest).run()
+    last = tmp_path / "run" / "last.pt"
+    before = last.read_bytes()
+    wild = replace(config, optim=replace(config.optim, epochs=2, lr=1e30))
+    with pytest.raises(TrainingError, match=r"stage 2, after step 3: \S+ is no longer finite .*the last good "
+                                            r"checkpoint stays: last\.pt \(stage 2, step 2\)"):
+        Trainer(wild, small_manifest).run(resume=True)
+    assert last.read_bytes() == before
+    assert not (tmp_path / "run" / "checkpoints" / "stage2_epoch002.pt").exists()
+    assert first_nonfinite(load_checkpoint(last)["models"]) is None
 
 
 def test_clip_with_nonfinite_intrinsics_is_a_clear_error(manifest, tmp_path: Path):

@@ -135,7 +135,7 @@ def test_best_checkpoint_is_chosen_by_depth_error_and_says_so(validated_run):
     val = [r for r in records if r["kind"] == "val"]
     assert len(val) == 1 and val[0]["metric"] == "val_abs_rel" and val[0]["value"] == val[0]["val_abs_rel"]
     assert 0 <= val[0]["val_abs_rel"] < 1 and "val_loss" in val[0]
-    best = load_checkpoint(run / "best.pt")
+    best = load_checkpoint(run / "best-stage2.pt")
     assert best["best_metric"] == "val_abs_rel" and best["best"] == pytest.approx(val[0]["value"])
 
 

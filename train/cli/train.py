@@ -13,6 +13,11 @@ The config is built in this order, each step overriding the one before: defaults
 
 A run folder belongs to one run: an existing, non-empty `--out` is refused unless `--resume`
 continues it or `--overwrite` empties it first.
+
+Official test clips (C3VD's test sequences, any clip whose dataset records split test) never
+train silently: a train or val manifest holding them is refused unless `prism-data sample` made
+it with `--allow-test-clips-in-train`; then the run prints one warning line and its record
+(config.yaml, checkpoints) lists them under `official_test_clips`.
 """
 
 from __future__ import annotations
@@ -155,7 +160,7 @@ def train(
 def _train(manifest, preset, config_file, stage, out, resume, overwrite, init, val_manifest, epochs, batch_size, lr, size,
            device, workers, seed, max_steps, edge_loss, supervised_weight, log_every, precision, compile, flip,
            colour_jitter, tensorboard, image_every) -> None:
-    from prism.manifests.official import check_test_clips, warning_for_test_clips
+    from prism.manifests.official import check_test_clips, record_of_test_clips, warning_for_test_clips
     from prism.manifests.schema import load_manifest
     from prism.train.init import random_init_warning
     from prism.train.loop import Trainer, TrainingError, stages_of
@@ -189,12 +194,14 @@ def _train(manifest, preset, config_file, stage, out, resume, overwrite, init, v
             seen[stage_name] = record["step"]
             bar.set_postfix(stage=stage_name, loss=f"{record['loss']:.4f}", lr=f"{record['lr']:.1e}")
 
-    trainer = Trainer(config, train_manifest, val, on_log=on_log)
+    # config.yaml and every checkpoint name the official test clips the run used (none: {}).
+    trainer = Trainer(config, train_manifest, val, on_log=on_log,
+                      record={"official_test_clips": record_of_test_clips(roles)})
     if resume:
         trainer.resume_state()  # no or another run's last.pt: the error comes before the progress bar
     elif overwrite and trainer.dist.is_main and Path(config.run.out).is_dir():
         _empty_run_folder(Path(config.run.out))  # only now: a refused option above left the old run intact
-    warning = None if resume else random_init_warning(config, init)
+    warning = None if resume else random_init_warning(config, config.model.init)  # --init or the --config file's
     if warning and trainer.dist.is_main:
         typer.echo(f"warning: {warning}", err=True)
     for role, (used, clips) in test_clips.items():
