@@ -582,6 +582,25 @@ def expected_frames(source: ClipSource, options: IngestOptions) -> int | None:
     return n
 
 
+def camera_change(source: ClipSource, attrs: dict) -> str:
+    """What differs between the camera a complete clip was undistorted with (its `camera`
+    attribute) and the one its source gives now for the same frame size, as "key: old -> new"
+    items; "" when they agree or the source's camera cannot be read (its clip then fails in
+    its turn). Unchanged options and files do not make the same camera: a camera model whose
+    convention was corrected (C3VD's stretch matrix, `stretch_order`) reads the same
+    calibration file into another camera."""
+    size = attrs.get("source_size")
+    if not isinstance(size, list) or len(size) != 2:
+        return ""
+    try:
+        camera = source.camera_for(int(size[1]), int(size[0]))
+    except PrismError:
+        return ""
+    stored, now = attrs.get("camera") or {}, camera.to_dict() if camera is not None else {}
+    changed = sorted(k for k in set(stored) | set(now) if stored.get(k) != now.get(k))
+    return ", ".join(f"{k}: {stored.get(k)!r} -> {now.get(k)!r}" for k in changed)
+
+
 def check_up_to_date(store: Store, source: ClipSource, options: IngestOptions) -> ClipResult | None:
     """A "skipped" or "stale" result for a complete clip, or None when the clip must be (re)written."""
     try:
@@ -596,6 +615,10 @@ def check_up_to_date(store: Store, source: ClipSource, options: IngestOptions) -
         changed = sorted(k for k in set(wanted) | set(stored or {}) if (stored or {}).get(k) != wanted.get(k))
         detail = ", ".join(f"{k}: {(stored or {}).get(k)!r} -> {wanted.get(k)!r}" for k in changed)
         return ClipResult(source.clip_id, "stale", 0, f"ingested with other options ({detail}); "
+                                                      "pass --overwrite to re-ingest")
+    camera = camera_change(source, attrs)
+    if camera:
+        return ClipResult(source.clip_id, "stale", 0, f"ingested with another camera ({camera}); "
                                                       "pass --overwrite to re-ingest")
     try:
         files = source.files()

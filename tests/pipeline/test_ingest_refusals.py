@@ -280,3 +280,32 @@ def test_c3vd_lists_folders_without_frames_and_looping_links(raw, tmp_path):
     assert f"note: skipped {root / 'loop'}: a symbolic link that loops or leads nowhere" in notes
     assert not any("calibration" in line for line in notes)  # the calibration folder is expected
     assert Store(tmp_path / "s.zarr").clip_ids() == ["c3vd-cecum_t1_a", "c3vd-cecum_t4_b"]
+
+
+# ------------------------------------------------------------------------------ a camera that changed
+def test_a_clip_undistorted_with_an_older_camera_is_stale_not_skipped(raw, tmp_path):
+    """Same files, same options, but the camera ingest now reads from them differs from the one
+    the clip was made with (C3VD's stretch matrix was read as the example loader's [[c, d], [e, 1]]
+    before 4d28814): a rerun says so instead of keeping the clip as "complete and unchanged"."""
+    out = tmp_path / "s.zarr"
+    assert ingest("c3vd", "--root", raw / "c3vd", "--out", out).exit_code == 0
+    again = ingest("c3vd", "--root", raw / "c3vd", "--out", out)
+    assert again.exit_code == 0 and "2 skipped" in again.stdout
+    store = Store(out, "a")
+    for clip_id in store.clip_ids():
+        old = {k: v for k, v in store.clip(clip_id).attrs["camera"].items() if k != "stretch_order"}
+        store.set_clip_attrs(clip_id, {"camera": old})  # what the earlier code recorded
+    stale = ingest("c3vd", "--root", raw / "c3vd", "--out", out)
+    assert stale.exit_code == 1
+    assert ("  stale   c3vd-cecum_t1_a: ingested with another camera (stretch_order: None -> 'column-major'); "
+            "pass --overwrite to re-ingest") in stale.stderr.splitlines()
+    redone = ingest("c3vd", "--root", raw / "c3vd", "--out", out, "--overwrite")
+    assert redone.exit_code == 0 and "2 ingested" in redone.stdout
+    assert Store(out).clip("c3vd-cecum_t1_a").attrs["camera"]["stretch_order"] == "column-major"
+
+
+def test_a_rerun_keeps_clips_whose_camera_comes_from_each_sequences_file(raw, tmp_path):
+    out = tmp_path / "s.zarr"
+    assert ingest("endomapper", "--root", raw / "em", "--out", out).exit_code == 0
+    again = ingest("endomapper", "--root", raw / "em", "--out", out)
+    assert again.exit_code == 0 and "0 ingested (0 frames), 2 skipped" in again.stdout
