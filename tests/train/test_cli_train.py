@@ -38,6 +38,8 @@ def test_one_step_run_writes_config_metrics_and_the_stage_checkpoint(store, tmp_
                     "--image-every", 7)
     assert result.exit_code == 0, result.output
     assert "stage 2: 1 steps" in result.stdout
+    warnings = [line for line in result.stderr.splitlines() if line.startswith("warning:")]
+    assert len(warnings) == 1 and "random weights" in warnings[0] and "--init monodepth2:FOLDER" in warnings[0]
     config = from_dict(yaml.safe_load((out / "config.yaml").read_text()))
     assert config.run.preset == "dl" and config.model.depth_maps == ("lum",) and config.optim.max_steps == 1
     assert config.data.flip and not config.data.colour_jitter
