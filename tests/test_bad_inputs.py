@@ -201,6 +201,16 @@ def resumed_from(w: World, tmp: Path, checkpoint: Path, preset: str) -> list[str
     return train_argv("--preset", preset, "--resume")(w, tmp)
 
 
+def in_run_folder(holding: str, *extra: str) -> Callable[[World, Path], list[str]]:
+    """argv of prism-train whose --out folder already holds a file named `holding`."""
+
+    def build(w: World, tmp: Path) -> list[str]:
+        put(tmp, f"run/{holding}", "run: {}\n")
+        return train_argv(*extra)(w, tmp)
+
+    return build
+
+
 def run_argv(*extra: str, checkpoint: str = "baseline", manifest: Callable[[World, Path], str] | None = None):
     """argv of `prism-eval run`; checkpoint: baseline, edgenet, missing, or the bytes of a file to write."""
 
@@ -463,6 +473,14 @@ CASES = [
     Case("train-device-unknown", train_argv("--device", "tpu"), "--device: 'tpu' is not a device"),
     Case("train-out-is-a-file", lambda w, t: train_argv("--out", put(t, "runfile", "x"))(w, t),
          "runfile: exists and is not a folder"),
+    Case("train-edge-loss-none-with-stage-3", train_argv("--preset", "dlpl", "--stage", "all", "--edge-loss", "none"),
+         ("--edge-loss", "loss.edge_loss none with run.stage all")),
+    Case("train-out-holds-another-run", in_run_folder("config.yaml"),
+         ("run: already holds a run", "--resume", "--overwrite")),
+    Case("train-overwrite-with-resume", in_run_folder("config.yaml", "--resume", "--overwrite"),
+         "--overwrite: cannot be combined with --resume"),
+    Case("train-overwrite-of-a-folder-without-config-yaml", in_run_folder("notes.txt", "--overwrite"),
+         "--overwrite empties run folders only, and this one holds no config.yaml"),
     Case("train-val-manifest-missing",
          lambda w, t: train_argv("--val-manifest", str(t / "val.json"))(w, t), "val.json: does not exist"),
     # prism-train: weights
