@@ -182,7 +182,7 @@ def find_video_files(folder: Path, expected: Callable[[Path], bool] = lambda pat
     the reason, for the user: a folder named like a video, a symbolic link that loops or leads
     nowhere, a symbolic link to a folder (not followed, so a loop cannot recurse), and a file
     that is not a video (its suffix is none of VIDEO_EXTENSIONS) unless `expected(path)` says
-    the layout holds it (a label file, an info file).
+    the layout holds it (a label file, an info file) or it is hidden (`.DS_Store`).
 
     Every entry is looked at once (`rglob` does not descend into linked folders), so a link
     to a folder above it is listed, not followed forever.
