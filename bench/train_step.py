@@ -163,7 +163,7 @@ def make_frames(root: Path, n_clips: int, n_frames: int, size: int, seed: int):
     same frames as one JPEG file per frame (the Monodepth2 layout)."""
     from _frames import bench_source
 
-    from prism.manifests.schema import ClipEntry, Manifest, save_manifest
+    from prism.manifests.schema import ClipEntry, Manifest, save_manifest, store_record
     from prism.pipeline.store import Store
     from PIL import Image
 
@@ -190,7 +190,7 @@ def make_frames(root: Path, n_clips: int, n_frames: int, size: int, seed: int):
         clips[clip_id] = ClipEntry("synthetic", n_frames, tuple(tuple(r) for r in K.tolist()), 25.0)
         samples += [(clip_id, t) for t in range(1, n_frames - 1)]
         jpeg_samples += [(folder, t) for t in range(1, n_frames - 1)]
-    manifest = Manifest(kind="triplets", store_path=store.path.resolve(), store_fingerprint=store.fingerprint(store.clip_ids()),
+    manifest = Manifest(kind="triplets", store_path=store.path.resolve(), **store_record(store, store.clip_ids(), ("rgb", "edge", "lum")),
                         frame_offsets=(-1, 0, 1), modalities=("rgb", "edge", "lum"), split="train", clips=clips,
                         samples=tuple(samples), created_with={"version": "bench", "command": "train_step", "options": {}})
     return save_manifest(manifest, root / "bench.json"), jpeg_samples, K

@@ -15,28 +15,52 @@ from pathlib import Path
 from typing import Any
 
 from prism.manifests.schema import ManifestError, load_manifest
-from prism.pipeline.store import Store, StoreError
+from prism.pipeline.recipe import store_changes
+from prism.pipeline.store import COMPLETE, Store, StoreError
 
 log = logging.getLogger(__name__)
 
 
+def _clip_states(manifest, store: Store | None) -> tuple[dict[str, str], dict[str, list[str]]]:
+    """(clip id -> "ok", "missing", "not complete", "damaged" or "changed", for every clip of the
+    manifest; changed clip id -> what changed, in words). "changed": its recipe in the store
+    differs from the manifest's record (`prism.pipeline.recipe`)."""
+    states = {}
+    for clip_id in sorted(manifest.clips):
+        try:
+            status = None if store is None else store.status(clip_id)
+        except StoreError:
+            status = "damaged"
+        states[clip_id] = ("missing" if status is None else "ok" if status == COMPLETE
+                           else "damaged" if status == "damaged" else "not complete")
+    recorded = {c: manifest.store_recipe[c] for c, state in states.items()
+                if state == "ok" and c in (manifest.store_recipe or {})}
+    changes = store_changes(recorded, store.recipes(recorded, manifest.modalities)) if recorded else {}
+    states.update({c: "changed" for c in changes})
+    return states, changes
+
+
 def _store_status(manifest) -> dict[str, Any]:
-    """The store's state ("ok" or a ManifestError reason), its message, and its fingerprint now."""
+    """The store's state ("ok" or a ManifestError reason), its message, its fingerprint now, each
+    clip's state and, per changed clip, what changed (`_clip_states`)."""
+    try:
+        store = Store(manifest.store_path)
+    except StoreError:
+        store = None
+    states, changes = _clip_states(manifest, store)
+    current = None
+    if store is not None and all(state in ("ok", "changed") for state in states.values()):
+        current = store.fingerprint(manifest.clips, manifest.modalities)
+    found = {"clips": states, "changes": changes}
     try:
         manifest.check_store()
     except ManifestError as exc:
-        current = None
-        try:
-            store = Store(manifest.store_path)
-            if set(manifest.clips) <= set(store.clip_ids()):
-                current = store.fingerprint(manifest.clips)
-        except StoreError:
-            pass
-        return {"status": exc.reason, "message": exc.problem, "fingerprint_now": current}
+        return {"status": exc.reason, "message": exc.problem, "fingerprint_now": current, **found}
     return {
         "status": "ok",
-        "message": "store present, fingerprint equal, every clip and modality present",
+        "message": "store present, recipe unchanged, every clip and modality present",
         "fingerprint_now": manifest.store_fingerprint,
+        **found,
     }
 
 
@@ -44,13 +68,16 @@ def inspect_manifest(path: str | Path) -> dict[str, Any]:
     """Describe a manifest file: kind, split, intervals, modalities, counts, store status.
 
     Returns a JSON-ready dict: {"path", "schema", "kind", "split", "store", "store_exists",
-    "store_fingerprint", "store_status": {"status", "message", "fingerprint_now"},
+    "store_fingerprint", "store_status": {"status", "message", "fingerprint_now", "clips": {clip id:
+    "ok" | "missing" | "not complete" | "changed"}, "changes": {clip id: [what changed]}},
     "modalities", "frame_offsets", "intervals": {dataset: [k, ...]}, "samples",
     "samples_per_split": {split: n}, "datasets": {dataset: {"clips", "samples"}},
-    "clips": [{"clip_id", "dataset", "n_frames", "samples", "frame_offsets"}],
+    "clips": [{"clip_id", "dataset", "n_frames", "samples", "frame_offsets", "store"}] ("store": the
+    clip's state in the store, as in store_status["clips"]),
     "created_with"}. Raises ManifestError when the file itself is unreadable or invalid.
     """
     manifest = load_manifest(path, check_store=False)
+    status = _store_status(manifest)
     per_clip = manifest.samples_per_clip()
     clips = []
     datasets: dict[str, dict[str, int]] = {}
@@ -60,7 +87,8 @@ def inspect_manifest(path: str | Path) -> dict[str, Any]:
         offsets = manifest.frame_offsets_for(clip_id)
         n = per_clip.get(clip_id, 0)
         clips.append(
-            {"clip_id": clip_id, "dataset": entry.dataset, "n_frames": entry.n_frames, "samples": n, "frame_offsets": list(offsets)}
+            {"clip_id": clip_id, "dataset": entry.dataset, "n_frames": entry.n_frames, "samples": n,
+             "frame_offsets": list(offsets), "store": status["clips"][clip_id]}
         )
         d = datasets.setdefault(entry.dataset, {"clips": 0, "samples": 0})
         d["clips"] += 1
@@ -75,7 +103,7 @@ def inspect_manifest(path: str | Path) -> dict[str, Any]:
         "store": str(manifest.store_path),
         "store_exists": os.path.isdir(manifest.store_path),
         "store_fingerprint": manifest.store_fingerprint,
-        "store_status": _store_status(manifest),
+        "store_status": status,
         "modalities": list(manifest.modalities),
         "frame_offsets": None if manifest.frame_offsets is None else list(manifest.frame_offsets),
         "intervals": {d: sorted(ks) for d, ks in sorted(intervals.items())},
@@ -104,12 +132,15 @@ def format_manifest_table(info: dict[str, Any]) -> str:
     if created:
         lines.append(f"created with {created.get('command', '?')} (prism-endo {created.get('version', '?')})")
     lines.append("")
-    rows = [["clip", "dataset", "frames", "samples", "offsets"]]
+    rows = [["clip", "dataset", "frames", "samples", "offsets", "store"]]
     for clip in info["clips"]:
-        rows.append([clip["clip_id"], clip["dataset"], str(clip["n_frames"]), str(clip["samples"]), json.dumps(clip["frame_offsets"])])
+        rows.append([clip["clip_id"], clip["dataset"], str(clip["n_frames"]), str(clip["samples"]),
+                     json.dumps(clip["frame_offsets"]), clip["store"]])
     for dataset, d in info["datasets"].items():
-        rows.append([f"[{dataset}]", f"{d['clips']} clips", "", str(d["samples"]), ""])
+        rows.append([f"[{dataset}]", f"{d['clips']} clips", "", str(d["samples"]), "", ""])
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     for r in rows:
-        lines.append("  ".join(c.ljust(w) if i in (0, 1, 4) else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))).rstrip())
+        lines.append("  ".join(c.ljust(w) if i in (0, 1, 4, 5) else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))).rstrip())
+    for clip_id, changed in status.get("changes", {}).items():
+        lines.append(f"changed      clip {clip_id}: " + "; ".join(changed))
     return "\n".join(lines)

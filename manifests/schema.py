@@ -6,7 +6,9 @@ File format (JSON, schema "prism-manifest/1", the contract of `DESIGN.md`)::
       "schema": "prism-manifest/1",
       "kind": "triplets" | "frames" | "sequence",
       "store": "<store path, relative to the manifest's folder when possible>",
-      "store_fingerprint": "<Store.fingerprint over the manifest's clips>",
+      "store_fingerprint": "<Store.fingerprint over the manifest's clips and modalities>",
+      "store_recipe": {"<clip_id>": {"size": [288, 288], "crop": [...], "camera": {...}, ...,
+                                     "maps": {"edge": {"extractor": "...", ...}}}},
       "frame_offsets": [-10, 0, 10],          # or null when clips differ (see below)
       "modalities": ["rgb", "edge", "lum"],   # store arrays every clip must have
       "split": "train" | "val" | "test" | "all",
@@ -20,6 +22,15 @@ Frame offsets: with one interval for every clip the offsets are the top-level
 "frame_offsets" and clip entries carry none. With several (per-dataset or automatic
 intervals) the top-level value is null and every clip entry has its own "frame_offsets".
 `Manifest.frame_offsets_for(clip_id)` hides the difference.
+
+Store recipe: per clip, every recorded fact that decides its stored arrays (source hash,
+length, size, crop, cameras, frame selection, valid mask, ingest version, and the extractor,
+parameters and weights of each map among the modalities; `prism.pipeline.recipe`); the
+fingerprint is their sha256. A store whose recipe changed is refused naming the clip and what
+changed ("clip X: size 288x288 -> 160x160"). A manifest without `store_recipe` (written before
+it was recorded) is refused by the store check with the advice to run `prism-data sample`
+again: its fingerprint covered only ids, lengths and source hashes, so it cannot tell a clip
+re-ingested at another size from the one it was built on.
 
 Sample t of clip c stands for frames t + o for o in the clip's offsets; every such frame
 lies in [0, n_frames). Loading validates the file and, by default, the store it points at:
@@ -45,6 +56,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from prism.pipeline.errors import InputError
+from prism.pipeline.recipe import changes_text, recipes_digest, store_changes
 from prism.pipeline.store import COMPLETE, Store, StoreError
 
 log = logging.getLogger(__name__)
@@ -60,7 +72,8 @@ class ManifestError(InputError):
 
     The message names the manifest file and the problem (`InputError(source, problem)`).
     `reason` classifies it for tools: "unreadable", "schema", "invalid", "store missing",
-    "clips missing", "changed" or "modality missing".
+    "clips missing", "changed", "outdated" (no store recipe: written by an older version) or
+    "modality missing".
     """
 
     def __init__(self, source, problem: str, reason: str = "invalid"):
@@ -110,13 +123,15 @@ class Manifest:
     Attributes:
         kind: "triplets", "frames" or "sequence".
         store_path: the store, absolute.
-        store_fingerprint: Store.fingerprint over the clips below, when written.
+        store_fingerprint: Store.fingerprint over the clips below and the modalities, when written.
         frame_offsets: offsets shared by every clip, or None when each clip has its own.
         modalities: store arrays the run reads for every frame ("rgb", "edge", "lum", ...).
         split: "train", "val", "test" or "all".
         clips: clip id -> ClipEntry (only clips that have samples).
         samples: (clip id, target frame t) per sample, in file order.
         created_with: {"version", "command", "options"}: how it was made.
+        store_recipe: clip id -> `Store.recipes` of the clips (what their arrays were made
+            with), when written; None in manifests of older versions.
         path: the file it was loaded from or last saved to (not part of the file).
     """
 
@@ -129,6 +144,7 @@ class Manifest:
     clips: Mapping[str, ClipEntry]
     samples: tuple[tuple[str, int], ...]
     created_with: Mapping[str, Any] = field(default_factory=dict)
+    store_recipe: Mapping[str, Mapping[str, Any]] | None = None
     path: Path | None = field(default=None, compare=False)
     schema: str = MANIFEST_SCHEMA
 
@@ -164,7 +180,9 @@ class Manifest:
     def to_json(self, manifest_dir: Path | None = None) -> dict[str, Any]:
         """The file's JSON object; "store" is relative to `manifest_dir` when possible."""
         store = _store_field(self.store_path, manifest_dir)
+        recipe = {} if self.store_recipe is None else {"store_recipe": _plain(self.store_recipe)}
         return {
+            **recipe,
             "schema": self.schema,
             "kind": self.kind,
             "store": store,
@@ -203,6 +221,10 @@ class Manifest:
             raise ManifestError(source, f"split {self.split!r}; expected one of {', '.join(SPLIT_NAMES)}")
         if not self.modalities:
             raise ManifestError(source, "modalities is empty; expected at least one store array such as rgb")
+        if self.store_recipe is not None:
+            if recipes_digest(self.store_recipe) != self.store_fingerprint:
+                raise ManifestError(source, "store_fingerprint is not the sha256 of store_recipe (edited by hand?); "
+                                            "run `prism-data sample` again")
         for clip_id, entry in self.clips.items():
             offsets = entry.frame_offsets if entry.frame_offsets is not None else self.frame_offsets
             if offsets is None:
@@ -248,15 +270,7 @@ class Manifest:
             raise ManifestError(
                 source, f"clip(s) {_few(unfinished)} in the store {self.store_path} are not complete", "clips missing"
             )
-        fingerprint = store.fingerprint(self.clips)
-        if fingerprint != self.store_fingerprint:
-            raise ManifestError(
-                source,
-                f"the store {self.store_path} changed since the manifest was written (fingerprint "
-                f"{fingerprint[:12]} != {self.store_fingerprint[:12]}: a clip was re-ingested or changed length); "
-                "run `prism-data sample` again",
-                "changed",
-            )
+        self._check_recipe(store)
         opened = {c: store.clip(c) for c in sorted(self.clips)}
         # The fingerprint hashes the store's lengths, not the file's: an edited n_frames would
         # otherwise let samples past the clip's end through check().
@@ -276,6 +290,25 @@ class Manifest:
                     "modality missing",
                 )
         return store
+
+    def _check_recipe(self, store: Store) -> None:
+        """Refuse a store whose clips were made otherwise than the manifest records, naming the
+        first changed clip and what changed; and a manifest without a recorded recipe."""
+        if self.store_recipe is None:
+            raise ManifestError(
+                self._source, "was written before manifests recorded the store's recipe (no store_recipe): it "
+                f"cannot tell whether the clips of {self.store_path} were re-ingested with another size, crop "
+                "or camera, or their maps recomputed; run `prism-data sample` again", "outdated")
+        unrecorded = sorted(set(self.clips) - set(self.store_recipe))
+        if unrecorded:
+            raise ManifestError(self._source, f"clip(s) {_few(unrecorded)} have no entry in store_recipe (edited by "
+                                              "hand?); run `prism-data sample` again")
+        recorded = {c: self.store_recipe[c] for c in self.clips}
+        changes = store_changes(recorded, store.recipes(self.clips, self.modalities))
+        if changes:
+            raise ManifestError(
+                self._source, f"the store {self.store_path} changed since the manifest was written: "
+                f"{changes_text(changes)}; run `prism-data sample` again", "changed")
 
 
 # --- reading -------------------------------------------------------------------------------------
@@ -335,6 +368,9 @@ def manifest_from_json(doc: Any, path: str | Path) -> Manifest:
     need(isinstance(doc["kind"], str), "field kind must be a string")
     need(isinstance(doc["store"], str) and doc["store"] != "", "field store must be a non-empty path string")
     need(isinstance(doc["store_fingerprint"], str), "field store_fingerprint must be a string")
+    recipe = doc.get("store_recipe")
+    need(recipe is None or (isinstance(recipe, dict) and all(isinstance(r, dict) for r in recipe.values())),
+         "field store_recipe must be an object of clip id -> recipe")
     need(isinstance(doc["split"], str), "field split must be a string")
     need(isinstance(doc["created_with"], dict), "field created_with must be an object")
     need(
@@ -368,6 +404,7 @@ def manifest_from_json(doc: Any, path: str | Path) -> Manifest:
         clips=clips,
         samples=tuple(samples),
         created_with=doc["created_with"],
+        store_recipe=recipe,
         path=path,
         schema=schema,
     )
@@ -420,6 +457,13 @@ def _positive_finite(value: Any) -> bool:
 
 
 # --- writing -------------------------------------------------------------------------------------
+
+
+def store_record(store: Store, clip_ids, modalities) -> dict[str, Any]:
+    """The manifest fields that pin `store` down for clips `clip_ids` read as `modalities`:
+    {"store_fingerprint", "store_recipe"}, to pass to `Manifest(...)`."""
+    recipe = store.recipes(clip_ids, modalities)
+    return {"store_fingerprint": recipes_digest(recipe), "store_recipe": recipe}
 
 
 def save_manifest(manifest: Manifest, path: str | Path) -> Manifest:
@@ -522,6 +566,11 @@ def _dumps(doc: Mapping[str, Any]) -> str:
                 text = "[\n    " + body + "\n  ]"
             else:
                 text = "[]"
+        elif key == "store_recipe" and value:
+            # One line per clip: a recipe holds two cameras and a mask record, ~50 lines indented.
+            body = ",\n    ".join(f"{json.dumps(c)}: {json.dumps(value[c], sort_keys=True, ensure_ascii=False)}"
+                                  for c in sorted(value))
+            text = "{\n    " + body + "\n  }"
         else:
             text = json.dumps(value, sort_keys=True, indent=2, ensure_ascii=False).replace("\n", "\n  ")
         lines.append(f"  {json.dumps(key)}: {text}")

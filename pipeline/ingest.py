@@ -44,7 +44,8 @@ from prism.pipeline.interrupt import current as current_interrupt, deferred_inte
 from prism.pipeline.overlap import Background, BackgroundWriter, InlineWriter, Prefetch
 from prism.pipeline.provenance import content_hash, stat_signature
 from prism.pipeline.shards import select_shard
-from prism.pipeline.store import COMPLETE, Store
+from prism.pipeline.store import COMPLETE, Store, disk_full_message
+from prism.pipeline.store_lock import ingest_lock
 from prism.pipeline.valid_mask import ValidMaskAccumulator
 from prism.pipeline.version import __version__
 from prism.pipeline.worker_pool import report_progress, run_in_pool
@@ -427,7 +428,9 @@ class _ClipJob:
 
     def _failed(self, exc: BaseException) -> ClipResult:
         """Isolate this clip's failure, whatever it is: remove what it wrote."""
-        message = str(exc) if isinstance(exc, PrismError) else f"{type(exc).__name__}: {exc}"
+        full = disk_full_message(self.store.path, exc, f"clip {self.source.clip_id}")
+        message = (str(exc) if isinstance(exc, PrismError) else f"{full}; its partial group was removed" if full
+                   else f"{type(exc).__name__}: {exc}")
         if not isinstance(exc, PrismError):
             log.debug("clip %s failed", self.source.clip_id, exc_info=(type(exc), exc, exc.__traceback__))
         self._close_frames()
@@ -696,6 +699,7 @@ def run_ingest(sources: Sequence[ClipSource], store_path: str | Path, options: I
 
     Raises:
         InputError: two sources share a clip id, or workers < 1.
+        StoreLockedError: another live run is writing some of the same clips (its lock file named).
         KeyboardInterrupt: passed on after stopping the workers; finished clips stay complete.
     """
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
@@ -720,11 +724,13 @@ def run_ingest(sources: Sequence[ClipSource], store_path: str | Path, options: I
             todo.append(source)
         else:
             record(verdict)
-    if on_start is not None:
-        counts = [expected_frames(source, options) for source in todo]
-        on_start(len(todo), None if None in counts else sum(counts))
     threads = decoder_threads(workers) if threads is None else threads
-    with deferred_interrupt():
+    # Another run writing any of these clips is refused here, before anything is written
+    # (`prism.pipeline.store_lock`); runs on other clips (--shard jobs) go on side by side.
+    with ingest_lock(store.path, [source.clip_id for source in todo]), deferred_interrupt():
+        if on_start is not None:
+            counts = [expected_frames(source, options) for source in todo]
+            on_start(len(todo), None if None in counts else sum(counts))
         if workers == 1 or len(todo) <= 1:
             with _opencv_threads(1):
                 _run_here(todo, store, options, threads, overlap, record, on_frames)

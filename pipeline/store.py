@@ -22,7 +22,7 @@ maps invisible.
 
 from __future__ import annotations
 
-import hashlib
+import errno
 import json
 import logging
 import shutil
@@ -35,6 +35,7 @@ import zarr
 from zarr.codecs import BloscCodec
 
 from prism.pipeline.errors import InputError, PrismError
+from prism.pipeline.recipe import clip_recipe, recipes_digest
 from prism.pipeline.shard_files import ShardFiles
 from prism.pipeline.version import __version__
 from prism.pipeline.zarr_metadata import grow_array, set_group_attributes
@@ -85,6 +86,19 @@ def resolve_clip_id(store_path: str | Path, clip: str, option: str = "--clip") -
     if folder.exists() and folder.resolve().parent != clips_dir:
         raise InputError(option, f"{text!r}: {folder} links to {folder.resolve()}, outside the store {store_path}")
     return clip_id
+
+
+#: Write errors that say the store's disk is full, in the words of the one-line error.
+_DISK_FULL = {errno.ENOSPC: "no space left on device", errno.EDQUOT: "disk quota exceeded"}
+
+
+def disk_full_message(store_path: str | Path, exc: BaseException, what: str) -> str | None:
+    """'STORE: no space left on device while writing WHAT (FILE)' when `exc` is a full disk
+    (ENOSPC) or quota (EDQUOT) error; None for any other error."""
+    if not isinstance(exc, OSError) or exc.errno not in _DISK_FULL:
+        return None
+    where = f" ({exc.filename})" if exc.filename else ""
+    return f"{store_path}: {_DISK_FULL[exc.errno]} while writing {what}{where}"
 
 
 def _compressor() -> BloscCodec:
@@ -480,17 +494,24 @@ class Store:
         for clip_id in self.clip_ids():
             yield self.clip(clip_id)
 
-    def fingerprint(self, clip_ids: Iterable[str] | None = None) -> str:
-        """sha256 over (clip id, frame count, source hash) of the given (default: all complete) clips.
-
-        A re-ingested clip from a changed source, or a clip added or removed, changes it.
-        """
+    def recipes(self, clip_ids: Iterable[str] | None = None,
+                modalities: Iterable[str] | None = None) -> dict[str, dict[str, Any]]:
+        """{clip id: recipe} of the given (default: all complete) clips, sorted by id: every
+        recorded fact that decides their stored arrays (`prism.pipeline.recipe.clip_recipe`;
+        `modalities` limits the maps listed to those, None lists every map)."""
         ids = sorted(self.clip_ids() if clip_ids is None else clip_ids)
-        digest = hashlib.sha256()
-        for clip_id in ids:
-            clip = self.clip(clip_id)
-            digest.update(f"{clip_id}\t{clip.n_frames}\t{clip.attrs.get('source_hash', '')}\n".encode())
-        return digest.hexdigest()
+        names = None if modalities is None else tuple(modalities)
+        return {clip_id: clip_recipe(self.clip(clip_id).attrs, names) for clip_id in ids}
+
+    def fingerprint(self, clip_ids: Iterable[str] | None = None, modalities: Iterable[str] | None = None) -> str:
+        """sha256 over the recipes (`recipes`) of the given (default: all complete) clips.
+
+        A clip added or removed, re-ingested from a changed source or with another size, crop,
+        camera, frame selection, valid-mask rules or ingest version, or whose maps (among
+        `modalities`; None: all) were recomputed by another extractor, parameters or weights,
+        changes it.
+        """
+        return recipes_digest(self.recipes(clip_ids, modalities))
 
     # --- writing -----------------------------------------------------------------------------
 

@@ -27,7 +27,7 @@ place across videos, so they are found in each clip's own frames, in one streami
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 
 import cv2
 import numpy as np
@@ -141,6 +141,9 @@ class ValidMaskAccumulator:
             "overlay_fraction": round(float(((overlay != 0) & (field != 0)).mean()), 6),
             "static_fraction": round(static_fraction, 6),
             "overlays": status,
+            # The thresholds the mask was made with: part of the clip's recipe (a change of a
+            # default shows in the store fingerprint, not only in the code).
+            "rules": asdict(r),
         }
         return valid.astype(np.uint8), info
 

@@ -18,7 +18,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from prism.manifests.schema import SPLIT_NAMES, ClipEntry, Manifest
+from prism.manifests.schema import SPLIT_NAMES, ClipEntry, Manifest, store_record
 from prism.manifests.splits import SPLITS
 from prism.pipeline.errors import InputError
 from prism.pipeline.paths import default_manifest_dir
@@ -287,7 +287,7 @@ def build_manifest(store: Store | str | Path, options: SampleOptions, command: s
     manifest = Manifest(
         kind=options.kind,
         store_path=Path(os.path.abspath(store.path)),
-        store_fingerprint=store.fingerprint(entries),
+        **store_record(store, entries, options.modalities),
         frame_offsets=top_offsets,
         modalities=tuple(options.modalities),
         split=options.split,

@@ -17,6 +17,11 @@ def _inspect_manifest(path: Path, as_json: bool) -> None:
 
     info = inspect_manifest(path)
     typer.echo(json.dumps(info, indent=2, default=str) if as_json else format_manifest_table(info))
+    status = info["store_status"]
+    if status["status"] != "ok":
+        # Shown first, so the user sees which clips; then the loader's own refusal, so that a
+        # script (or `inspect && prism-train`) does not take a manifest that cannot load for one.
+        raise InputError(path, status["message"])
 
 
 @app.command()

@@ -110,13 +110,14 @@ def test_changed_store_is_detected_by_the_fingerprint(store_path: Path, tmp_path
     path = _saved(store_path, tmp_path)
     # Re-ingest clip a from a changed source: same id and length, new content hash.
     write_clip(Store(store_path, mode="a"), "a", 12, source_hash="another-source")
-    _one_clear_error(path, "changed since", "prism-data sample", reason="changed")
+    _one_clear_error(path, "changed since", "clip a: source sha256 hash-a -> another-sour", "prism-data sample",
+                     reason="changed")
 
 
 def test_clip_of_another_length_is_detected_by_the_fingerprint(store_path: Path, tmp_path: Path):
     path = _saved(store_path, tmp_path)
     write_clip(Store(store_path, mode="a"), "c", 20, source_hash="hash-c")
-    _one_clear_error(path, "fingerprint", reason="changed")
+    _one_clear_error(path, "clip c: frames 15 -> 20", reason="changed")
 
 
 def test_unknown_schema_version_is_one_clear_error(store_path: Path, tmp_path: Path):

@@ -117,6 +117,13 @@ def write_layout(layout: str, out: Path, clips: int, frames: int, size: tuple[in
     return write_dataset(layout, out, clips, frames, size, seed=seed, source=tube_source)
 
 
+def hyperkvasir_raw(tmp_path_factory, clips: int, frames: int) -> Path:
+    """A small Hyper-Kvasir layout (96x80 videos) in a new temporary folder, for module fixtures."""
+    root = tmp_path_factory.mktemp("raw") / "hk"
+    write_layout("hyperkvasir", root, clips=clips, frames=frames, size=(96, 80))
+    return root
+
+
 def store_contents(path: Path) -> dict:
     """{clip id: (attrs, {array: sha256 of its bytes, shape, dtype})} of the complete clips."""
     store = Store(path)

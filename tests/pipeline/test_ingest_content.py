@@ -49,7 +49,9 @@ MACHINE_ATTRS = ("source", "source_stat")
 #: with it, so the C3VD clip's rgb, depth, occlusion and valid shards changed, and its `camera`
 #: attribute gained `stretch_order`. With `C3VD_CAMERA` set back to row-major, only that
 #: attribute differed from 72eac942...; the Hyper-Kvasir and SegCol clips' files are unchanged.
-PINNED_DIGEST = "f03b88623392c0a992971fef2aab4e7364541e8723866ec4a859a963aaa3759f"
+#: Each clip's `valid_mask` attribute then gained the mask rules' thresholds (`rules`, part of
+#: the store recipe, issue 16): with them dropped the digest is f03b8862... again.
+PINNED_DIGEST = "5c4584f32b34f6a82b5389b2f46c70b36d097387afad18f97cca2a085f6042e0"
 PINNED_VERSIONS = {"av": "18.1.1", "cv2": "5.1.0", "numpy": "2.4.6", "zarr": "3.1.6", "numcodecs": "0.16.6"}
 
 

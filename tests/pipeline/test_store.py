@@ -203,6 +203,69 @@ def test_fingerprint_tracks_ids_lengths_and_source_hashes(tmp_path: Path):
     assert store.fingerprint() == first
 
 
+_PINHOLE = {"model": "pinhole", "width": 10, "height": 12, "fx": 6.4, "fy": 6.4, "cx": 4.5, "cy": 5.5, "k1": 0.0}
+#: What ingest records of a clip's recipe (the attribute names of `pipeline/ingest.py`).
+_RECIPE_ATTRS = {
+    "size": [12, 10], "crop": [0, 0, 20, 24], "camera": {**_PINHOLE, "k1": -0.42}, "target_camera": _PINHOLE,
+    "options": {"size": 12, "crop": "center", "max_frames": None, "target_fps": None, "camera": None,
+                "target": "paper"},
+    "valid_mask": {"field_fraction": 0.9, "overlays": "detected", "rules": {"field_threshold": 20}},
+    "version": "0.1.0",
+}
+
+
+@pytest.mark.parametrize("attr, value, named", [
+    ("size", [8, 8], "size 12x10 -> 8x8"),
+    ("crop", [2, 2, 16, 20], "crop [0,0,20,24] -> [2,2,16,20]"),
+    ("camera", {**_PINHOLE, "k1": -0.3}, "camera: k1 -0.42 -> -0.3"),
+    ("target_camera", {**_PINHOLE, "fx": 7.0, "fy": 7.0}, "target camera: fx 6.4 -> 7, fy 6.4 -> 7"),
+    ("options", {**_RECIPE_ATTRS["options"], "crop": "auto"}, "--crop 'center' -> 'auto'"),
+    ("options", {**_RECIPE_ATTRS["options"], "target_fps": 25.0}, "--target-fps none -> 25"),
+    ("options", {**_RECIPE_ATTRS["options"], "max_frames": 3}, "--max-frames none -> 3"),
+    ("valid_mask", {**_RECIPE_ATTRS["valid_mask"], "rules": {"field_threshold": 30}},
+     "valid mask: rules.field_threshold 20 -> 30"),
+    ("version", "0.2.0", "ingest version '0.1.0' -> '0.2.0'"),
+])
+def test_fingerprint_covers_every_fact_of_the_recipe_and_names_the_change(tmp_path: Path, attr, value, named):
+    from prism.pipeline.recipe import recipe_changes
+
+    store = Store(tmp_path / "s.zarr", mode="a")
+    _write_clip(store, "a", n=4)
+    store.set_clip_attrs("a", _RECIPE_ATTRS)
+    before, recipe = store.fingerprint(), store.recipes()["a"]
+    store.set_clip_attrs("a", {attr: value})  # as a re-ingest with another recipe would record
+    assert store.fingerprint() != before
+    assert recipe_changes(recipe, store.recipes()["a"]) == [named]
+    store.set_clip_attrs("a", {attr: _RECIPE_ATTRS[attr]})
+    assert store.fingerprint() == before
+
+
+def test_fingerprint_covers_the_maps_among_the_modalities_only(tmp_path: Path):
+    from prism.pipeline.recipe import recipe_changes
+
+    store = Store(tmp_path / "s.zarr", mode="a")
+    _write_clip(store, "a", n=4)
+
+    def edges(info):
+        writer = store.begin_array("a", "edge", (12, 10), np.uint8)
+        for _ in range(4):
+            writer.append(np.zeros((12, 10), np.uint8))
+        store.finish_array("a", "edge", writer, info)
+
+    edges({"extractor": "classical-edges/2", "parameters": {"scales": [2.0, 4.0]}, "device": "cpu"})
+    with_maps, rgb_only = store.fingerprint(modalities=("rgb", "edge")), store.fingerprint(modalities=("rgb",))
+    recipe = store.recipes(modalities=("rgb", "edge"))["a"]
+    assert recipe["maps"] == {"edge": {"extractor": "classical-edges/2", "parameters": {"scales": [2.0, 4.0]}}}
+    edges({"extractor": "classical-edges/2", "parameters": {"scales": [2.0, 4.0]}, "device": "cuda"})
+    assert store.fingerprint(modalities=("rgb", "edge")) == with_maps  # the device does not make other maps
+    edges({"extractor": "dexined", "weights_sha256": "f" * 64, "parameters": {"output": "mean"}})
+    assert store.fingerprint(modalities=("rgb", "edge")) != with_maps
+    assert store.fingerprint(modalities=("rgb",)) == rgb_only
+    assert recipe_changes(recipe, store.recipes(modalities=("edge",))["a"]) == [
+        "edge maps: extractor 'classical-edges/2' -> 'dexined', weights_sha256 none -> ffffffffffff, "
+        "parameters.output none -> 'mean' and 1 more"]
+
+
 def test_corrupt_chunk_names_clip_array_and_frame(tmp_path: Path):
     store = Store(tmp_path / "s.zarr", mode="a")
     _write_clip(store, "a", n=8, shard_frames=4)

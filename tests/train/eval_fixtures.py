@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from prism.datasets.synthetic import make_path, make_scene, render_sequence
-from prism.manifests.schema import ClipEntry, Manifest, save_manifest
+from prism.manifests.schema import ClipEntry, Manifest, save_manifest, store_record
 from prism.pipeline.cameras import PinholeRadTan
 from prism.pipeline.maps.extractors import classical_edge_extractor, classical_lum_extractor
 from prism.pipeline.maps.run import maps_for_clip
@@ -68,7 +68,7 @@ def make_manifest(store: Store, out: Path, kind: str = "sequence", modalities=("
         targets = range(1, n - 1) if kind == "triplets" else range(n)
         samples += [(clip_id, t) for t in targets]
     offsets = (-1, 0, 1) if kind == "triplets" else (0,)
-    manifest = Manifest(kind=kind, store_path=store.path.resolve(), store_fingerprint=store.fingerprint(clip_ids),
+    manifest = Manifest(kind=kind, store_path=store.path.resolve(), **store_record(store, clip_ids, modalities),
                         frame_offsets=offsets, modalities=tuple(modalities), split="test", clips=clips,
                         samples=tuple(samples), created_with={"version": "test", "command": "fixture", "options": {}})
     return save_manifest(manifest, out)

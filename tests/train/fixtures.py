@@ -8,7 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from prism.manifests.schema import ClipEntry, Manifest, save_manifest
+from prism.manifests.schema import ClipEntry, Manifest, save_manifest, store_record
 from prism.pipeline.store import Store
 
 
@@ -62,7 +62,7 @@ def make_manifest(store: Store, out: Path, interval: int = 1, kind: str = "tripl
         else:
             samples += [(clip_id, t) for t in range(n)]
     offsets = (-interval, 0, interval) if kind == "triplets" else (0,)
-    manifest = Manifest(kind=kind, store_path=store.path.resolve(), store_fingerprint=store.fingerprint(store.clip_ids()),
+    manifest = Manifest(kind=kind, store_path=store.path.resolve(), **store_record(store, store.clip_ids(), modalities),
                         frame_offsets=offsets, modalities=tuple(modalities), split="train", clips=clips,
                         samples=tuple(samples), created_with={"version": "test", "command": "fixture", "options": {}})
     return save_manifest(manifest, out)
