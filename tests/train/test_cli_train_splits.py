@@ -16,6 +16,7 @@ from typer.testing import CliRunner
 from prism.manifests.schema import load_manifest
 from prism.pipeline.cli import app as data_app
 from prism.pipeline.store import Store
+from prism.train.checkpoint import load_checkpoint
 from prism.train.cli.train import app as train_app
 from tests.cli_errors import assert_only_error_line
 from tests.sampling_stores import write_clip
@@ -76,7 +77,9 @@ def test_with_the_record_training_goes_on_with_one_warning_line(store: Path, tmp
     assert len(warnings) == 1 and warnings[0].startswith(f"warning: {manifest}: the train manifest holds 1 clip")
     assert "'c3vd_cecum_t4_b'" in warnings[0] and "--allow-test-clips-in-train record" in warnings[0]
     assert "stage 2: 1 steps" in result.stdout
-    assert (out / "config.yaml").is_file()
+    expected = {"train": ["c3vd_cecum_t4_b"], "allowed_by": "prism-data sample --allow-test-clips-in-train"}
+    assert yaml.safe_load((out / "config.yaml").read_text())["record"]["official_test_clips"] == expected
+    assert load_checkpoint(out / "stage2.pt")["record"]["official_test_clips"] == expected
 
 
 def test_a_train_manifest_without_test_clips_trains_without_that_warning(store: Path, tmp_path: Path):
@@ -84,3 +87,4 @@ def test_a_train_manifest_without_test_clips_trains_without_that_warning(store: 
     result = train(manifest, tmp_path / "run")
     assert result.exit_code == 0, result.output
     assert "official test split" not in result.output
+    assert yaml.safe_load((tmp_path / "run" / "config.yaml").read_text())["record"]["official_test_clips"] == {}
