@@ -434,6 +434,8 @@ class Trainer:
                                payload.get("best_metric"))
             for name, g in generators.items():
                 g.set_state(payload["rng"][name])
+            # A checkpoint written before records existed: what its stage did before is unknown.
+            self.record["stages"].setdefault(stage, {"finished": False, "resumed_without_record": True})
         params = [p for group in optimizer.param_groups for p in group["params"]]
         bad_in_row = 0
         last_losses: dict[str, float] = {}

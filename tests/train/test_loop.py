@@ -257,3 +257,16 @@ def test_stage3_alone_without_stage2_weights_is_a_clear_error(manifest, tmp_path
     config = replace(config, run=replace(config.run, stage="3"))
     with pytest.raises(InputError, match="stage 3 needs stage-2 weights"):
         Trainer(config, manifest).run()
+
+
+def test_a_checkpoint_written_before_run_records_still_resumes(small_manifest, tmp_path: Path):
+    config = _config("baseline", tmp_path / "run", epochs=1)
+    Trainer(config, small_manifest).run()
+    last = tmp_path / "run" / "last.pt"
+    payload = load_checkpoint(last)
+    del payload["record"]  # as checkpoints before the record was added
+    torch.save(payload, last)
+    Trainer(replace(config, optim=replace(config.optim, epochs=2)), small_manifest).run(resume=True)
+    record = load_checkpoint(tmp_path / "run" / "stage2.pt")["record"]
+    assert record["stages"]["2"]["resumed_without_record"] and record["stages"]["2"]["steps"] == 4
+    assert record["stages_run"] == ["2"]
