@@ -29,6 +29,7 @@ from typer.testing import CliRunner
 
 from prism.pipeline.cli import app as data_app
 from prism.pipeline.demo import app as demo_app
+from prism.pipeline.store import Store
 from prism.train.cli.eval import app as eval_app
 from prism.train.cli.train import app as train_app
 from tests.cli_errors import assert_one_error_line, assert_only_error_line
@@ -146,6 +147,31 @@ def changed_store_manifest(w: World, tmp: Path) -> str:
     store = make_store(tmp / "s.zarr", n_clips=1, n_frames=6, size=64)
     make_manifest(store, tmp / "m.json")
     make_store(tmp / "s.zarr", n_clips=1, n_frames=7, size=64)
+    return str(tmp / "m.json")
+
+
+def reingested_manifest(w: World, tmp: Path) -> str:
+    """A manifest sampled from a 32 px store whose clip was later re-ingested at 24 px (maps rerun)."""
+    store, manifest = tmp / "s.zarr", tmp / "m.json"
+    for size, extra in (("32", []), ("24", ["--overwrite"])):
+        for argv in (["ingest", "hyperkvasir", "--root", str(w.raw["hyperkvasir"]), "--out", str(store),
+                      "--workers", "1", "--size", size, *extra], ["maps", "--store", str(store)]):
+            assert runner.invoke(data_app, argv).exit_code == 0
+        if size == "32":
+            assert runner.invoke(data_app, ["sample", "--store", str(store), "--interval", "1", "--split", "all",
+                                            "--out", str(manifest)]).exit_code == 0
+    return str(manifest)
+
+
+def maps_recomputed_manifest(w: World, tmp: Path) -> str:
+    """A manifest whose clip's edge maps were then recomputed by another extractor."""
+    store = make_store(tmp / "s.zarr", n_clips=1, n_frames=6, size=64)
+    make_manifest(store, tmp / "m.json")
+    writable = Store(store.path, "a")
+    writer = writable.begin_array("clip0", "edge", (64, 64), np.uint8)
+    for _ in range(6):
+        writer.append(np.zeros((64, 64), np.uint8))
+    writable.finish_array("clip0", "edge", writer, {"extractor": "dexined", "weights_sha256": "e" * 64})
     return str(tmp / "m.json")
 
 
@@ -411,6 +437,10 @@ CASES = [
     Case("data-inspect-manifest-frame-overflows-int64",
          lambda w, t: ["inspect", edited_manifest(lambda d: d["samples"].append(["clip0", 10**30]))(w, t)],
          ("edited.json", f"sample frame {10**30}", "leaves the clip's 6 frames")),
+    Case("data-inspect-manifest-clips-missing", lambda w, t: ["inspect", edited_manifest(_ghost_clip)(w, t)],
+         ("edited.json", "'ghost' are not in the store")),
+    Case("data-inspect-manifest-store-changed", lambda w, t: ["inspect", maps_recomputed_manifest(w, t)],
+         ("m.json", "edge maps: extractor none -> 'dexined'")),
     Case("data-inspect-store-zarr-json-garbled",
          lambda w, t: ["inspect", str(Path(put(t, "bad.zarr/zarr.json", "{oops")).parent)],
          "zarr.json: not a readable Zarr group"),
@@ -437,6 +467,8 @@ CASES = [
          "schema 'prism-manifest/9'"),
     Case("train-manifest-store-changed", train_argv(manifest=changed_store_manifest),
          "changed since the manifest was written"),
+    Case("train-manifest-store-reingested-at-another-size", train_argv(manifest=reingested_manifest),
+         ("m.json", "changed since the manifest was written", ": size 32x32 -> 24x24")),
     Case("train-manifest-clip-not-in-store", train_argv(manifest=edited_manifest(_ghost_clip)),
          "'ghost' are not in the store"),
     Case("train-manifest-sample-outside-clip",
@@ -531,6 +563,8 @@ CASES = [
          "edgenet.pt: is a 'edgenet' checkpoint"),
     Case("eval-run-manifest-malformed", run_argv(manifest=lambda w, t: put(t, "m.json", "{")),
          "m.json: is not valid JSON"),
+    Case("eval-run-manifest-maps-recomputed", run_argv(manifest=maps_recomputed_manifest),
+         ("m.json", "clip clip0: edge maps: extractor none -> 'dexined'")),
     Case("eval-run-manifest-store-changed", run_argv(manifest=changed_store_manifest),
          "changed since the manifest was written"),
     Case("eval-run-device-unknown", run_argv("--device", "tpu"), "--device"),
