@@ -14,7 +14,9 @@ import os
 from pathlib import Path
 from typing import Any
 
+from prism.manifests.official import ALLOW_FLAG, allows_test_clips, official_test_clips
 from prism.manifests.schema import ManifestError, load_manifest
+from prism.pipeline.errors import InputError
 from prism.pipeline.recipe import store_changes
 from prism.pipeline.store import COMPLETE, Store, StoreError
 
@@ -74,7 +76,9 @@ def inspect_manifest(path: str | Path) -> dict[str, Any]:
     "samples_per_split": {split: n}, "datasets": {dataset: {"clips", "samples"}},
     "clips": [{"clip_id", "dataset", "n_frames", "samples", "frame_offsets", "store"}] ("store": the
     clip's state in the store, as in store_status["clips"]),
-    "created_with"}. Raises ManifestError when the file itself is unreadable or invalid.
+    "created_with", "official_test_clips": [clip ids of an official test split], "allows_test_clips":
+    whether the manifest records --allow-test-clips-in-train}. Raises ManifestError when the file
+    itself is unreadable or invalid.
     """
     manifest = load_manifest(path, check_store=False)
     status = _store_status(manifest)
@@ -112,7 +116,17 @@ def inspect_manifest(path: str | Path) -> dict[str, Any]:
         "datasets": dict(sorted(datasets.items())),
         "clips": clips,
         "created_with": dict(manifest.created_with),
+        "official_test_clips": _official_test_clips(manifest),
+        "allows_test_clips": allows_test_clips(manifest),
     }
+
+
+def _official_test_clips(manifest) -> list[str]:
+    try:
+        return official_test_clips(manifest)
+    except InputError as exc:  # a clip records an unknown split name: say so, do not fail the report
+        log.warning("%s", exc)
+        return []
 
 
 def format_manifest_table(info: dict[str, Any]) -> str:
@@ -131,6 +145,14 @@ def format_manifest_table(info: dict[str, Any]) -> str:
     created = info.get("created_with") or {}
     if created:
         lines.append(f"created with {created.get('command', '?')} (prism-endo {created.get('version', '?')})")
+    for dataset, rule in sorted((created.get("split_rules") or {}).items()):
+        lines.append(f"split of {dataset}: {rule}")
+    test_clips = info.get("official_test_clips") or []
+    if test_clips and info["split"] != "test":
+        verdict = (f"allowed by its {ALLOW_FLAG} record" if info.get("allows_test_clips")
+                   else f"prism-train refuses it (no {ALLOW_FLAG} record)")
+        shown = ", ".join(test_clips[:5]) + (f" and {len(test_clips) - 5} more" if len(test_clips) > 5 else "")
+        lines.append(f"test clips   {len(test_clips)} of an official test split ({shown}): {verdict}")
     lines.append("")
     rows = [["clip", "dataset", "frames", "samples", "offsets", "store"]]
     for clip in info["clips"]:

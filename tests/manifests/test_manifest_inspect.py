@@ -60,3 +60,23 @@ def test_a_manifest_is_a_file_and_a_store_a_folder(saved: Path, tmp_path: Path):
     assert is_manifest_file(saved)
     assert not is_manifest_file(tmp_path / "prism.zarr")
     assert not is_manifest_file(tmp_path / "absent.json")
+
+
+def test_inspect_says_which_rule_split_each_dataset_and_names_official_test_clips(tmp_path: Path):
+    store = tmp_path / "prism.zarr"
+    make_store(store, {"c3vd_cecum_t4_b": 12, "c3vd_cecum_t1_a": 12}, dataset="c3vd")
+    make_store(store, {"h1": 12}, dataset="hyperkvasir")
+    for name, allow in (("all.json", False), ("allowed.json", True)):
+        options = SampleOptions(interval="1", split="all", allow_test_clips_in_train=allow)
+        build_manifest(store, options).manifest.save(tmp_path / name)
+    info = inspect_manifest(tmp_path / "all.json")
+    assert info["official_test_clips"] == ["c3vd_cecum_t4_b"] and info["allows_test_clips"] is False
+    lines = format_manifest_table(info).splitlines()
+    assert "split of c3vd: official split (2 clips)" in lines
+    assert "split of hyperkvasir: video hash, seed 0 (1 clip without an official split)" in lines
+    assert ("test clips   1 of an official test split (c3vd_cecum_t4_b): prism-train refuses it "
+            "(no --allow-test-clips-in-train record)") in lines
+    allowed = format_manifest_table(inspect_manifest(tmp_path / "allowed.json"))
+    assert "(c3vd_cecum_t4_b): allowed by its --allow-test-clips-in-train record" in allowed
+    test = build_manifest(store, SampleOptions(interval="1", split="test")).manifest.save(tmp_path / "test.json")
+    assert "test clips" not in format_manifest_table(inspect_manifest(test.path))  # where they belong
