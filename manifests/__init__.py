@@ -2,7 +2,8 @@
 
 `schema` holds the typed model (`Manifest`, `load_manifest`, `save_manifest`, `ManifestError`),
 `splits` the canonical split definitions shipped in `data/` (the C3VD split, the paper's
-Hyper-Kvasir videos), `inspect` the `prism-data inspect MANIFEST` report.
+Hyper-Kvasir videos), `inspect` the `prism-data inspect MANIFEST` report, `official` the rule
+that keeps official test clips out of training unless a manifest records that it may hold them.
 """
 
 from prism.manifests.schema import (
