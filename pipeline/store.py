@@ -10,6 +10,11 @@ Layout (the contract of `DESIGN.md`)::
         frame_index int64 [N]
         ...         depth, pose, edge_label, edge, lum
         attrs:      dataset, source, source_hash, fps, K, camera, crop, ..., status
+      locks/                   ingest-<host>-<pid>-<token>.lock while an ingest writes
+                               (`prism.pipeline.store_lock`); empty otherwise
+
+A clip's recipe (`prism.pipeline.recipe`: what its attributes record of how its arrays were
+made) is what `fingerprint` hashes and what a manifest keeps, clip by clip.
 
 Why this shape: a clip group has one writer, so shards are never written concurrently (Zarr
 silently loses data when two processes write one shard); frames are buffered and written a whole

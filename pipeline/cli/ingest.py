@@ -68,6 +68,9 @@ def ingest(
 
     Complete clips with an unchanged source and options are skipped; exit code 1 when a clip
     failed or is stale (ingested from another source or with other options).
+
+    While it writes, a run holds a lock on its clips (STORE/locks/): a second run writing any
+    of the same clips is refused; --shard jobs, which write other clips, run side by side.
     """
     from prism.pipeline.ingest import IngestOptions, check_camera_file, iter_results_table, run_ingest
 
