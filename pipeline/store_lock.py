@@ -16,7 +16,9 @@ guess from process ids (which cannot be checked across machines or pid namespace
 is written, locked, then renamed into place, so a lock that another run can see always has its
 contents. Two overlapping runs that start at the same instant both see each other and both
 refuse: neither writes, and a rerun of one succeeds. On a file system without file locking
-the run goes on with a warning: concurrent runs are then not detected.
+the run goes on with a warning: concurrent runs are then not detected. Across machines the
+lock is as good as the shared file system's locks (NFSv4 carries them; an NFS mount with
+`local_lock=flock` does not, and jobs there must write disjoint clips, as --shard jobs do).
 """
 
 from __future__ import annotations
