@@ -73,6 +73,15 @@ MASK_STRIDE = 2
 #: point outside the frame, an absurd focal length or distortion) and would store black
 #: frames without one valid pixel. A merely imprecise calibration stays well above it.
 MIN_CAMERA_COVERAGE = 0.10
+#: The version of what ingest stores: bumped by every change of the code that makes it store
+#: other arrays or attributes from the same source and options (a camera convention, a
+#: resampling, a valid-mask rule). Recorded in each clip (`ingest_format`), part of the store
+#: recipe (a manifest on clips of another format is refused by name) and compared on rerun (such
+#: a clip is stale, not skipped). The package version cannot serve: it changes with releases,
+#: not with what ingest writes. tests/pipeline/test_ingest_content.py pins the stored bytes per
+#: format, so a change of them without a bump fails there.
+#: 1: C3VD's renderer stretch matrix, the valid-mask rules recorded (issue 16).
+INGEST_FORMAT = 1
 
 
 @dataclass(frozen=True)
@@ -560,6 +569,7 @@ class _ClipJob:
                 "size": [plan.size, plan.size],
                 "options": options.content(),
                 "version": __version__,
+                "ingest_format": INGEST_FORMAT,
             }
             n = clip.finish(attrs)
             return ClipResult(source.clip_id, "ingested", n, "", time.perf_counter() - self.start)
@@ -618,6 +628,10 @@ def check_up_to_date(store: Store, source: ClipSource, options: IngestOptions) -
         changed = sorted(k for k in set(wanted) | set(stored or {}) if (stored or {}).get(k) != wanted.get(k))
         detail = ", ".join(f"{k}: {(stored or {}).get(k)!r} -> {wanted.get(k)!r}" for k in changed)
         return ClipResult(source.clip_id, "stale", 0, f"ingested with other options ({detail}); "
+                                                      "pass --overwrite to re-ingest")
+    if attrs.get("ingest_format") != INGEST_FORMAT:
+        return ClipResult(source.clip_id, "stale", 0, f"ingested by code of another ingest format "
+                                                      f"({attrs.get('ingest_format')!r} -> {INGEST_FORMAT}); "
                                                       "pass --overwrite to re-ingest")
     camera = camera_change(source, attrs)
     if camera:

@@ -16,7 +16,9 @@ What a recipe holds, all taken from the clip's attributes as ingest and maps rec
 - `max_frames`, `target_fps`: the frame selection (`--max-frames`, `--target-fps`);
 - `valid_mask`: what the valid-mask rules found (field and overlay fractions) and, where
   recorded, the rules' thresholds;
-- `ingest_version`: the prism-endo version whose ingest code wrote the clip;
+- `ingest_version`, `ingest_format`: the prism-endo version whose ingest code wrote the clip,
+  and the version of what that code stores (`prism.pipeline.ingest.INGEST_FORMAT`, bumped with
+  every change of the stored content; the package version alone changes with releases only);
 - `maps`: per map array the manifest reads (edge, lum), its extractor, parameters, weights'
   sha256 and output.
 
@@ -43,6 +45,7 @@ _INGEST_FACTS = (
     ("target_fps", ("options", "target_fps"), "--target-fps"),
     ("valid_mask", ("valid_mask",), "valid mask"),
     ("ingest_version", ("version",), "ingest version"),
+    ("ingest_format", ("ingest_format",), "ingest format"),
 )
 #: What of a map's record (`attrs["arrays"][name]`) decides its values.
 _MAP_FACTS = ("extractor", "parameters", "weights_sha256", "output")

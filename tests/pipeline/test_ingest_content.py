@@ -29,7 +29,7 @@ import zarr
 from prism.datasets.registry import enumerate_dataset
 from prism.pipeline.cameras import paper_target_pinhole
 from prism.pipeline.frames import center_square_crop, plan_frames
-from prism.pipeline.ingest import IngestOptions, run_ingest
+from prism.pipeline.ingest import INGEST_FORMAT, IngestOptions, run_ingest
 from prism.pipeline.store import Store
 from tests.pipeline.ingest_fixtures import write_layout
 
@@ -50,8 +50,10 @@ MACHINE_ATTRS = ("source", "source_stat")
 #: attribute gained `stretch_order`. With `C3VD_CAMERA` set back to row-major, only that
 #: attribute differed from 72eac942...; the Hyper-Kvasir and SegCol clips' files are unchanged.
 #: Each clip's `valid_mask` attribute then gained the mask rules' thresholds (`rules`, part of
-#: the store recipe, issue 16): with them dropped the digest is f03b8862... again.
-PINNED_DIGEST = "5c4584f32b34f6a82b5389b2f46c70b36d097387afad18f97cca2a085f6042e0"
+#: the store recipe, issue 16): with them dropped the digest is f03b8862... again (5c4584f3...).
+#: Each clip then recorded `ingest_format` 1 (INGEST_FORMAT): only that attribute changed.
+#: The digest is pinned per INGEST_FORMAT: a change of the stored bytes must bump it.
+PINNED_DIGESTS = {1: "5dbf2c7dbe8c414c4430ae74b523649eb6604984e2a7aabbd11b8b7a3701a2d7"}
 PINNED_VERSIONS = {"av": "18.1.1", "cv2": "5.1.0", "numpy": "2.4.6", "zarr": "3.1.6", "numcodecs": "0.16.6"}
 
 
@@ -104,7 +106,12 @@ def store(raw, tmp_path_factory) -> Path:
 def test_stored_bytes_equal_the_pinned_digest(store):
     if _versions() != PINNED_VERSIONS:
         pytest.skip(f"digest pinned for {PINNED_VERSIONS}, running {_versions()}")
-    assert store_digest(store) == PINNED_DIGEST
+    digest = store_digest(store)
+    assert digest == PINNED_DIGESTS.get(INGEST_FORMAT), (
+        f"ingest now stores other bytes than format {INGEST_FORMAT} was pinned with: if the change is "
+        f"meant, bump INGEST_FORMAT (pipeline/ingest.py) and pin {digest} under the new number, so that "
+        "stores and manifests made before it are told apart"
+    )
 
 
 def test_stored_frames_equal_the_sequential_decode_and_plan(raw, store):

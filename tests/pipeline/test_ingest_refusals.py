@@ -304,6 +304,24 @@ def test_a_clip_undistorted_with_an_older_camera_is_stale_not_skipped(raw, tmp_p
     assert Store(out).clip("c3vd-cecum_t1_a").attrs["camera"]["stretch_order"] == "column-major"
 
 
+def test_a_clip_of_another_ingest_format_is_stale_not_skipped(raw, tmp_path):
+    """Same files and options, but written by ingest code that stored other bytes (an older
+    INGEST_FORMAT, or none recorded): a rerun says so and --overwrite redoes it."""
+    from prism.pipeline.ingest import INGEST_FORMAT
+
+    out = tmp_path / "s.zarr"
+    assert ingest("c3vd", "--root", raw / "c3vd", "--out", out).exit_code == 0
+    store = Store(out, "a")
+    store.set_clip_attrs("c3vd-cecum_t1_a", {"ingest_format": None})  # what code before the number recorded
+    stale = ingest("c3vd", "--root", raw / "c3vd", "--out", out)
+    assert stale.exit_code == 1 and "1 skipped" in stale.stdout
+    assert (f"  stale   c3vd-cecum_t1_a: ingested by code of another ingest format (None -> {INGEST_FORMAT}); "
+            "pass --overwrite to re-ingest") in stale.stderr.splitlines()
+    redone = ingest("c3vd", "--root", raw / "c3vd", "--out", out, "--overwrite")
+    assert redone.exit_code == 0
+    assert Store(out).clip("c3vd-cecum_t1_a").attrs["ingest_format"] == INGEST_FORMAT
+
+
 def test_a_rerun_keeps_clips_whose_camera_comes_from_each_sequences_file(raw, tmp_path):
     out = tmp_path / "s.zarr"
     assert ingest("endomapper", "--root", raw / "em", "--out", out).exit_code == 0

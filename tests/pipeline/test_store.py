@@ -211,6 +211,7 @@ _RECIPE_ATTRS = {
                 "target": "paper"},
     "valid_mask": {"field_fraction": 0.9, "overlays": "detected", "rules": {"field_threshold": 20}},
     "version": "0.1.0",
+    "ingest_format": 1,
 }
 
 
@@ -225,6 +226,7 @@ _RECIPE_ATTRS = {
     ("valid_mask", {**_RECIPE_ATTRS["valid_mask"], "rules": {"field_threshold": 30}},
      "valid mask: rules.field_threshold 20 -> 30"),
     ("version", "0.2.0", "ingest version '0.1.0' -> '0.2.0'"),
+    ("ingest_format", 2, "ingest format 1 -> 2"),
 ])
 def test_fingerprint_covers_every_fact_of_the_recipe_and_names_the_change(tmp_path: Path, attr, value, named):
     from prism.pipeline.recipe import recipe_changes
