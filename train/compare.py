@@ -1,29 +1,92 @@
-"""`prism-eval compare`: one table across evaluation runs, as the paper's tables.
+"""`prism-eval compare`: one table across evaluation runs, shaped like the paper's Table 3.
 
-Each run is a `prism-eval run` folder (its metrics.json); its row is the overall row. In every
-column the best value is in bold and the second best underlined (`<u>..</u>`), lower being
-better except for the delta accuracies; ties share the mark. With a baseline, every other
-run's cells also show the change against it: ▼ (went down) or ▲ (went up), green when the
-change is an improvement and red when it is not, with the relative change in percent.
+Each run is a `prism-eval run` folder (its metrics.json; a folder holding several, such as a
+sweep's evaluations SWEEP_EVAL/<run>/metrics.json, stands for all of them). What a run trained
+is read from the checkpoint it evaluated: the maps and stage from metrics.json's "predictor",
+the seed and the rest of the training config from the config.yaml of that checkpoint's run
+folder (its `record` section names the input configuration).
+
+Rows are configurations: runs whose training config and evaluation differ only in the seed
+form one row, with the mean and the sample standard deviation (ddof 1) over them and their
+number n; a run whose config.yaml cannot be found stands alone. Columns: check marks for the
+maps DepthNet and PoseNet take and for stage 3, then the depth metrics, then the pose metrics.
+In every column the best mean is marked and the second best too (lower is better except the
+delta accuracies; ties share the mark). With a baseline, every other row also shows the change
+of its mean against the baseline row's: ▼ (went down) or ▲ (went up).
+
+Formats: `comparison_text` (aligned columns for the terminal, best `*`, second `'`),
+`comparison_markdown` (best **bold**, second <u>underlined</u>, changes coloured green/red),
+`comparison_latex` (booktabs, \\textbf / \\underline), `comparison_csv` (long format, one row per
+run and metric), `comparison_chart` (PNG bars of AbsRel and ATE per row, error bars over seeds).
 """
 
 from __future__ import annotations
 
+import io
 import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
+
+import pandas as pd
+import yaml
 
 from prism.pipeline.errors import InputError
 from prism.train import tables
-from prism.train.evaluate import RUN_SCHEMA
+from prism.train.evaluate import PAPER_COLUMNS, RUN_SCHEMA
 
-__all__ = ["RunRow", "Comparison", "load_run", "rank_marks", "compare_runs", "comparison_markdown",
-           "comparison_csv", "comparison_json"]
+__all__ = ["RunSetup", "RunRow", "Row", "Comparison", "TABLE_COLUMNS", "FORMATS", "OUT_SUFFIXES", "load_run",
+           "find_runs", "run_setup", "rank_marks", "compare_runs", "runs_frame", "comparison_text",
+           "comparison_markdown", "comparison_latex", "comparison_csv", "comparison_json", "comparison_chart",
+           "chart_size", "render", "output_files", "write_outputs"]
 
 BEST, SECOND = "best", "second"
 GREEN, RED = "green", "red"
+MAPS = ("edge", "lum")
+#: The metric columns in Table 3's order: depth (errors, then the delta accuracies), then pose.
+TABLE_COLUMNS: tuple[str, ...] = (tuple(c[0] for c in PAPER_COLUMNS if c[1] == "depth")
+                                  + tuple(c[0] for c in PAPER_COLUMNS if c[1] == "pose"))
+DEPTH_COLUMNS = frozenset(c[0] for c in PAPER_COLUMNS if c[1] == "depth")
+#: What `render` prints and `--out` writes, by file suffix.
+FORMATS = ("text", "markdown", "latex", "csv")
+OUT_SUFFIXES = {".txt": "text", ".md": "markdown", ".tex": "latex", ".csv": "csv", ".json": "json", ".png": "chart"}
+#: What `--out STEM` (a path without one of OUT_SUFFIXES) writes.
+STEM_SUFFIXES = (".md", ".csv", ".tex", ".png")
+#: Training-config sections whose every key can change the trained networks (run.* says where and
+#: how fast a run executes, its seed apart; data.workers only how fast samples load).
+_RESULT_SECTIONS = ("data", "model", "loss", "optim")
+_SPEED_KEYS = {"data": ("workers",)}
+_CHECK_COLUMNS = (("D.edge", "depth", "edge"), ("D.lum", "depth", "lum"), ("P.edge", "pose", "edge"),
+                  ("P.lum", "pose", "lum"), ("S3", "stage3", None))
+TICK = "✓"
+
+
+@dataclass(frozen=True)
+class RunSetup:
+    """What a run trained, as far as its files say.
+
+    Attributes:
+        depth_maps: maps DepthNet takes after RGB (None: not recorded, e.g. another method).
+        pose_maps: maps PoseNet takes after RGB (None: not recorded).
+        stage3: whether the evaluated checkpoint is after stage 3 (None: not recorded).
+        joint: trained with the joint edge loss (stage 2 with it on both networks); None unknown.
+        configuration: e.g. "dlpe+s3" (None when nothing is recorded).
+        preset: the training preset name (None when unknown).
+        seed: the training seed (None without the run's config.yaml).
+        config_file: the config.yaml read, or None.
+        key: runs with equal keys differ only in the seed (None: groups with no other run).
+    """
+
+    depth_maps: tuple[str, ...] | None = None
+    pose_maps: tuple[str, ...] | None = None
+    stage3: bool | None = None
+    joint: bool | None = None
+    configuration: str | None = None
+    preset: str | None = None
+    seed: int | None = None
+    config_file: Path | None = None
+    key: str | None = None
 
 
 @dataclass(frozen=True)
@@ -31,11 +94,12 @@ class RunRow:
     """One run's overall row.
 
     Attributes:
-        name: the label in the table (the folder's name, made unique).
+        name: its label (the folder's name, made unique).
         path: the run folder.
         values: the values in `tables.COLUMN_NAMES` order (None where not measured).
         protocol: the pose protocol.
         options: the run's evaluation options (metrics.json "options").
+        setup: what it trained.
     """
 
     name: str
@@ -43,25 +107,68 @@ class RunRow:
     values: tuple[float | None, ...]
     protocol: str
     options: dict
+    setup: RunSetup = field(default_factory=RunSetup)
+
+    def value(self, column: str) -> float | None:
+        return self.values[tables.COLUMN_NAMES.index(column)]
+
+
+@dataclass(frozen=True)
+class Row:
+    """One row of the table: a run, or runs that differ only in the seed.
+
+    Attributes:
+        label: the run's name (one run), else its preset or configuration name.
+        runs: indices into `Comparison.runs`.
+        setup: the first run's setup (the others differ only in the seed).
+        mean, std: per column of TABLE_COLUMNS, over the runs that measured it (std None with
+            fewer than two); None where no run measured it.
+        counts: per column, how many runs measured it.
+    """
+
+    label: str
+    runs: tuple[int, ...]
+    setup: RunSetup
+    mean: tuple[float | None, ...]
+    std: tuple[float | None, ...]
+    counts: tuple[int, ...]
+
+    @property
+    def n(self) -> int:
+        return len(self.runs)
 
 
 @dataclass(frozen=True)
 class Comparison:
-    """The table: rows, per-cell marks, and changes against the baseline.
+    """The table: runs, their rows, per-cell marks, and changes against the baseline row.
 
     Attributes:
-        runs: the rows in the order given (the baseline first when it was not among them).
-        marks: per row, per column: "best", "second" or None.
+        runs: the runs in the order given (the baseline first when it was not among them).
+        rows: the table's rows, in order of their first run.
+        marks: per row, per column of TABLE_COLUMNS: "best", "second" or None.
         baseline: index of the baseline row, or None.
-        deltas: per row, per column: value - baseline value (None without either).
-        notes: differences between the runs' options that make them less comparable.
+        deltas: per row, per column: mean - baseline mean (None without either).
+        notes: what makes the runs less comparable, or a row less than it seems.
     """
 
     runs: list[RunRow]
+    rows: list[Row]
     marks: list[list[str | None]]
     baseline: int | None = None
     deltas: list[list[float | None]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+
+    @property
+    def has_setups(self) -> bool:
+        """Whether any run says what it trained (else the check-mark columns are left out)."""
+        return any(r.setup.depth_maps is not None for r in self.runs)
+
+    @property
+    def has_joint(self) -> bool:
+        return any(r.setup.joint for r in self.runs)
+
+
+# --- reading -------------------------------------------------------------------------------------
 
 
 def load_run(path: str | Path) -> tuple[Path, dict]:
@@ -86,6 +193,105 @@ def load_run(path: str | Path) -> tuple[Path, dict]:
     except (KeyError, TypeError):
         raise InputError(file, "lacks the overall table or the options") from None
     return file.parent, doc
+
+
+def find_runs(paths: Sequence[str | Path]) -> list[Path]:
+    """Run folders from the arguments: each a run folder or metrics.json, or a folder holding
+    run folders at any depth (sorted by path), such as an evaluated sweep.
+
+    Raises:
+        InputError: nothing given; a path that is neither; a run reached twice.
+    """
+    if not paths:
+        raise InputError("DIRS", "expected at least one run folder")
+    found: list[Path] = []
+    for path in map(Path, paths):
+        if path.is_file() or (path / "metrics.json").is_file() or not path.is_dir():
+            found.append(path)  # load_run reads it or says what is missing
+            continue
+        inside = sorted(f.parent for f in path.rglob("metrics.json") if f.is_file())
+        if not inside:
+            raise InputError(path, "has no metrics.json, nor any folder below it (is it a `prism-eval run` output "
+                                   "folder, or a folder of them? a training run or sweep is evaluated first, with "
+                                   "`prism-eval run --checkpoint RUN/stage3.pt --out EVAL/RUN`)")
+        found += inside
+    seen: dict[Path, Path] = {}
+    for path in found:
+        folder = (path.parent if path.is_file() else path).resolve()
+        if folder in seen:
+            raise InputError(path, f"is given twice (as {seen[folder]} and {path}); each run counts once in a mean")
+        seen[folder] = path
+    return found
+
+
+def _config_file(checkpoint: Path) -> Path | None:
+    """The config.yaml of the run folder a checkpoint is in (RUN/stage3.pt, RUN/checkpoints/x.pt)."""
+    for folder in (checkpoint.parent, checkpoint.parent.parent):
+        if (folder / "config.yaml").is_file():
+            return folder / "config.yaml"
+    return None
+
+
+def _configuration_name(depth_maps: Sequence[str], pose_maps: Sequence[str]) -> str:
+    """The paper's name of an input configuration (dlpe, ...), or one spelled out from the maps."""
+    from prism.train.config import TrainConfig, merge
+    from prism.train.presets import configuration_of
+
+    config = merge(TrainConfig(), {"model": {"depth_maps": list(depth_maps), "pose_maps": list(pose_maps)},
+                                   "run": {"stage": "2"}})
+    return configuration_of(config) or f"D[{'+'.join(depth_maps) or '-'}]P[{'+'.join(pose_maps) or '-'}]"
+
+
+def _maps(value: Any) -> tuple[str, ...] | None:
+    return tuple(str(v) for v in value) if isinstance(value, (list, tuple)) else None
+
+
+def run_setup(folder: Path, doc: Mapping[str, Any]) -> tuple[RunSetup, list[str]]:
+    """What the run in `folder` trained (see RunSetup), and notes on what could not be read.
+
+    The maps and the evaluated stage come from metrics.json's "predictor" (the checkpoint as it
+    was loaded); the seed, the edge loss and the grouping key from the config.yaml of the
+    checkpoint's run folder (a relative checkpoint path is taken from the current folder, as
+    `prism-eval run` was given it).
+
+    Raises:
+        InputError: that config.yaml exists but is not a YAML mapping.
+    """
+    predictor = doc.get("predictor") if isinstance(doc.get("predictor"), Mapping) else {}
+    depth_maps, pose_maps = _maps(predictor.get("depth_maps")), _maps(predictor.get("pose_maps"))
+    if depth_maps is None or pose_maps is None:  # another method's outputs: nothing recorded to group by
+        return RunSetup(), []
+    stage3 = str(predictor.get("stage")) == "3"
+    preset = predictor.get("preset")
+    checkpoint = predictor.get("checkpoint")
+    config_file = _config_file(Path(checkpoint)) if checkpoint else None
+    if config_file is None:
+        configuration = _configuration_name(depth_maps, pose_maps) + ("+s3" if stage3 else "")
+        note = (f"{folder.name}: no config.yaml found beside its checkpoint {checkpoint}; its seed is unknown, "
+                "so it is not averaged with other seeds")
+        return RunSetup(depth_maps, pose_maps, stage3, None, configuration, preset), [note]
+    try:
+        config = yaml.safe_load(config_file.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise InputError(config_file, f"cannot be read as YAML ({str(exc).splitlines()[0]})") from None
+    if not isinstance(config, Mapping):
+        raise InputError(config_file, "is not a training config (expected a mapping of sections)")
+    run = config.get("run") if isinstance(config.get("run"), Mapping) else {}
+    loss = config.get("loss") if isinstance(config.get("loss"), Mapping) else {}
+    record = config.get("record") if isinstance(config.get("record"), Mapping) else {}
+    joint = loss.get("edge_loss") == "joint"
+    base = record.get("configuration") or _configuration_name(depth_maps, pose_maps)
+    configuration = base + ("+s3" if stage3 else "") + ("+joint" if joint else "")
+    seed = run.get("seed")
+    trained = {name: {k: v for k, v in (config.get(name) or {}).items() if k not in _SPEED_KEYS.get(name, ())}
+               for name in _RESULT_SECTIONS}
+    evaluation = {k: v for k, v in doc["options"].items() if k != "batch_size"}
+    test = (doc.get("inputs") or {}).get("manifest") if isinstance(doc.get("inputs"), Mapping) else None
+    key = json.dumps({"trained": trained, "depth_maps": depth_maps, "pose_maps": pose_maps, "stage": predictor.get("stage"),
+                      "evaluation": evaluation, "protocol": doc.get("protocol"), "test": test},
+                     sort_keys=True, default=str)
+    return RunSetup(depth_maps, pose_maps, stage3, joint, configuration, preset or run.get("preset"),
+                    seed if isinstance(seed, int) else None, config_file, key), []
 
 
 def _unique_names(paths: Sequence[Path]) -> list[str]:
@@ -138,111 +344,414 @@ def _differences(docs: Sequence[dict], names: Sequence[str]) -> list[str]:
     return notes
 
 
+# --- the table -----------------------------------------------------------------------------------
+
+
+def runs_frame(runs: Sequence[RunRow]) -> pd.DataFrame:
+    """Long format, one row per run and metric: run, configuration, seed, metric, value, then
+    depth_maps, pose_maps ("+"-joined, "" for RGB only), stage3, path (value NaN: not measured)."""
+    records = []
+    for run in runs:
+        s = run.setup
+        for metric in TABLE_COLUMNS:
+            value = run.value(metric)
+            records.append({
+                "run": run.name, "configuration": s.configuration, "seed": s.seed, "metric": metric,
+                "value": math.nan if value is None else value,
+                "depth_maps": None if s.depth_maps is None else "+".join(s.depth_maps),
+                "pose_maps": None if s.pose_maps is None else "+".join(s.pose_maps),
+                "stage3": s.stage3, "path": str(run.path)})
+    frame = pd.DataFrame.from_records(records, columns=["run", "configuration", "seed", "metric", "value",
+                                                        "depth_maps", "pose_maps", "stage3", "path"])
+    return frame.astype({"seed": "Int64", "value": "float64"})
+
+
+def _groups(runs: Sequence[RunRow]) -> tuple[list[list[int]], list[str]]:
+    """Indices of runs that differ only in the seed, in order of first appearance; notes on keys
+    shared by runs of one seed (kept apart: their spread is not one over seeds)."""
+    by_key: dict[str, list[int]] = {}
+    groups: list[list[int]] = []
+    for i, run in enumerate(runs):
+        key = run.setup.key
+        if key is None:
+            groups.append([i])
+        elif key in by_key:
+            by_key[key].append(i)
+        else:
+            by_key[key] = [i]
+            groups.append(by_key[key])
+    notes = []
+    split: list[list[int]] = []
+    for group in groups:
+        seeds = [runs[i].setup.seed for i in group]
+        if len(group) > 1 and (None in seeds or len(set(seeds)) < len(seeds)):
+            notes.append("runs " + ", ".join(runs[i].name for i in group) + " have the same configuration and seeds "
+                         f"{seeds}: shown one by one, not averaged as if over seeds")
+            split += [[i] for i in group]
+        else:
+            split.append(group)
+    return split, notes
+
+
+def _label(runs: Sequence[RunRow], group: Sequence[int]) -> str:
+    if len(group) == 1:
+        return runs[group[0]].name
+    presets = {runs[i].setup.preset for i in group}
+    first = runs[group[0]].setup
+    return first.preset if len(presets) == 1 and first.preset else (first.configuration or runs[group[0]].name)
+
+
 def compare_runs(paths: Sequence[str | Path], baseline: str | Path | None = None) -> Comparison:
-    """Read the runs and rank every column.
+    """Read the runs, group them by configuration and rank every column.
 
     Args:
-        paths: run folders (at least one).
-        baseline: a run folder to measure changes against (added as the first row when it
-            is not among `paths`).
+        paths: run folders, their metrics.json, or folders holding run folders (at least one).
+        baseline: a run folder to measure changes against (added as the first run when it is
+            not among `paths`); its row is the baseline row.
     """
-    if not paths:
-        raise InputError("DIRS", "expected at least one run folder")
-    loaded = [load_run(p) for p in paths]
+    found = find_runs(paths)
+    loaded = [load_run(p) for p in found]
     folders = [f.resolve() for f, _ in loaded]
-    base_index = None
+    base_folder = None
     if baseline is not None:
         base_folder, base_doc = load_run(baseline)
         base_folder = base_folder.resolve()
-        if base_folder in folders:
-            base_index = folders.index(base_folder)
-        else:
+        if base_folder not in folders:
             loaded.insert(0, (base_folder, base_doc))
             folders.insert(0, base_folder)
-            base_index = 0
     names = _unique_names(folders)
-    runs = [RunRow(name, folder, tuple(tables.table_values(doc["overall"]["table"])), str(doc.get("protocol")),
-                   doc["options"]) for name, folder, (_, doc) in zip(names, folders, loaded)]
-    columns = list(zip(*[r.values for r in runs])) if runs else []
-    column_marks = [rank_marks(col, tables.LOWER_IS_BETTER[name]) for name, col in zip(tables.COLUMN_NAMES, columns)]
-    marks = [[column_marks[c][r] for c in range(len(columns))] for r in range(len(runs))]
+    notes: list[str] = []
+    runs = []
+    for name, folder, (_, doc) in zip(names, folders, loaded):
+        setup, setup_notes = run_setup(folder, doc)
+        notes += setup_notes
+        runs.append(RunRow(name, folder, tuple(tables.table_values(doc["overall"]["table"])),
+                           str(doc.get("protocol")), doc["options"], setup))
+    groups, group_notes = _groups(runs)
+    notes = _differences([d for _, d in loaded], names) + notes + group_notes
+
+    frame = runs_frame(runs)
+    frame["row"] = frame["run"].map({runs[i].name: r for r, group in enumerate(groups) for i in group})
+    stats = frame.groupby(["row", "metric"])["value"].agg(["mean", "std", "count"])
+
+    def stat(r: int, metric: str, what: str) -> float | None:
+        value = stats.loc[(r, metric), what]
+        return None if pd.isna(value) else float(value)
+
+    rows = [Row(_label(runs, group), tuple(group), runs[group[0]].setup,
+                tuple(stat(r, m, "mean") for m in TABLE_COLUMNS), tuple(stat(r, m, "std") for m in TABLE_COLUMNS),
+                tuple(int(stats.loc[(r, m), "count"]) for m in TABLE_COLUMNS)) for r, group in enumerate(groups)]
+    labels = [row.label for row in rows]
+    if len(set(labels)) < len(labels):  # two rows of one preset that differ in something else: name their runs
+        rows = [Row(f"{row.label} [{runs[row.runs[0]].name}]" if labels.count(row.label) > 1 and row.n > 1 else row.label,
+                    row.runs, row.setup, row.mean, row.std, row.counts) for row in rows]
+    # Ranked as printed (4 decimals): means that print alike tie rather than differ by float noise.
+    column_marks = [rank_marks([None if row.mean[c] is None else round(row.mean[c], 4) for row in rows],
+                               tables.LOWER_IS_BETTER[name]) for c, name in enumerate(TABLE_COLUMNS)]
+    marks = [[column_marks[c][r] for c in range(len(TABLE_COLUMNS))] for r in range(len(rows))]
+    base_index = None
     deltas: list[list[float | None]] = []
-    if base_index is not None:
-        base = runs[base_index].values
-        for run in runs:
-            deltas.append([None if v is None or b is None else v - b for v, b in zip(run.values, base)])
-    return Comparison(runs, marks, base_index, deltas, _differences([d for _, d in loaded], names))
+    if base_folder is not None:
+        run_index = folders.index(base_folder)
+        base_index = next(r for r, row in enumerate(rows) if run_index in row.runs)
+        base = rows[base_index].mean
+        deltas = [[None if v is None or b is None else v - b for v, b in zip(row.mean, base)] for row in rows]
+    return Comparison(runs, rows, marks, base_index, deltas, notes)
 
 
-def _delta_text(delta: float, base: float, lower_is_better: bool) -> str:
+# --- formats -------------------------------------------------------------------------------------
+
+
+def _change(delta: float, base: float, lower_is_better: bool) -> tuple[str, bool | None]:
+    """("▼0.1892 (-3.0%)", better?) — better None when there is no change."""
     if delta == 0:
-        return "±0"
+        return "±0", None
     arrow = "▼" if delta < 0 else "▲"
-    better = (delta < 0) == lower_is_better
     percent = f" ({100.0 * delta / abs(base):+.1f}%)" if base != 0 else ""
-    colour = GREEN if better else RED
-    return f'<span style="color:{colour}">{arrow}{abs(delta):.4f}{percent}</span>'
+    return f"{arrow}{abs(delta):.4f}{percent}", (delta < 0) == lower_is_better
+
+
+def _number(row: Row, c: int, plus_minus: str = " ± ") -> str:
+    mean, std = row.mean[c], row.std[c]
+    text = tables.format_value(mean)
+    if mean is not None and std is not None:
+        text += plus_minus + tables.format_value(std)
+    return text
+
+
+def _checks(comparison: Comparison, row: Row, tick: str = TICK, unknown: str = "?") -> list[str]:
+    """The check-mark cells of a row: D.edge D.lum P.edge P.lum S3 (and joint)."""
+    s = row.setup
+    cells = []
+    for _, kind, name in _CHECK_COLUMNS:
+        maps = s.depth_maps if kind == "depth" else s.pose_maps if kind == "pose" else None
+        value = s.stage3 if kind == "stage3" else (None if maps is None else name in maps)
+        cells.append(unknown if value is None else tick if value else "")
+    if comparison.has_joint:
+        cells.append(unknown if s.joint is None else tick if s.joint else "")
+    return cells
+
+
+def _check_names(comparison: Comparison) -> list[str]:
+    if not comparison.has_setups:
+        return []
+    return [c[0] for c in _CHECK_COLUMNS] + (["joint"] if comparison.has_joint else [])
+
+
+def _legend(comparison: Comparison, marks: str) -> list[str]:
+    lines = [f"{marks}; lower is better except δ. Lengths in mm, ROT in degrees. "
+             "Mean ± sample std (ddof 1) over the n runs of a row, which differ only in the seed."]
+    if comparison.has_setups:
+        lines.append("D.edge / D.lum: DepthNet takes the edge / luminance map after RGB; P.edge / P.lum: PoseNet "
+                     "does; S3: the evaluated checkpoint is after stage 3 (PoseNet refined with the edge-guided loss)"
+                     + ("; joint: trained with the joint edge loss" if comparison.has_joint else "")
+                     + "; ? not recorded.")
+    if comparison.baseline is not None:
+        lines.append(f"Changes of the mean against {comparison.rows[comparison.baseline].label}: ▼ down, ▲ up.")
+    return lines
+
+
+def _header(comparison: Comparison) -> list[str]:
+    return ["run", "n", *_check_names(comparison), *TABLE_COLUMNS]
+
+
+def _rows(comparison: Comparison, decorate) -> list[list[str]]:
+    """Every row's cells; `decorate(text, mark, change, better)` formats a metric cell."""
+    body = []
+    for r, row in enumerate(comparison.rows):
+        label = row.label + (" (baseline)" if comparison.baseline == r else "")
+        cells = [label, str(row.n)] + (_checks(comparison, row) if comparison.has_setups else [])
+        for c, name in enumerate(TABLE_COLUMNS):
+            change, better = None, None
+            if comparison.baseline is not None and r != comparison.baseline:
+                delta, base = comparison.deltas[r][c], comparison.rows[comparison.baseline].mean[c]
+                if delta is not None and base is not None:
+                    change, better = _change(delta, base, tables.LOWER_IS_BETTER[name])
+            cells.append(decorate(_number(row, c), comparison.marks[r][c], change, better))
+        body.append(cells)
+    return body
+
+
+def comparison_text(comparison: Comparison) -> str:
+    """Aligned plain text for the terminal: best `*`, second `'`, no markup."""
+    def decorate(text, mark, change, better):
+        text += "*" if mark == BEST else "'" if mark == SECOND else " "  # the slot keeps the digits aligned
+        return text + (f" {change}" if change else "")
+
+    header = _header(comparison)
+    body = _rows(comparison, decorate)
+    widths = [max(len(line[i]) for line in [header, *body]) for i in range(len(header))]
+    checks = len(_check_names(comparison))
+
+    def line(cells: Sequence[str]) -> str:
+        out = []
+        for i, (cell, width) in enumerate(zip(cells, widths)):
+            if i == 0:
+                out.append(cell.ljust(width))
+            elif 2 <= i < 2 + checks:
+                out.append(cell.center(width))
+            else:
+                out.append(cell.rjust(width))
+        return "  ".join(out)
+
+    lines = [line(header), "  ".join("-" * w for w in widths), *(line(cells) for cells in body), ""]
+    lines += _legend(comparison, "* best, ' second")
+    lines += [f"Note: {note}." for note in comparison.notes]
+    return "\n".join(lines) + "\n"
 
 
 def comparison_markdown(comparison: Comparison) -> str:
     """The table in Markdown: best **bold**, second <u>underlined</u>, changes coloured."""
-    header = ["run", *tables.COLUMN_NAMES]
-    rows = []
-    for r, run in enumerate(comparison.runs):
-        label = run.name + (" (baseline)" if comparison.baseline == r else "")
-        cells = [label]
-        for c, (name, value) in enumerate(zip(tables.COLUMN_NAMES, run.values)):
-            text = tables.format_value(value)
-            mark = comparison.marks[r][c]
-            if mark == BEST:
-                text = f"**{text}**"
-            elif mark == SECOND:
-                text = f"<u>{text}</u>"
-            if comparison.baseline is not None and r != comparison.baseline:
-                delta = comparison.deltas[r][c]
-                base = comparison.runs[comparison.baseline].values[c]
-                if delta is not None and base is not None:
-                    text += " " + _delta_text(delta, base, tables.LOWER_IS_BETTER[name])
-            cells.append(text)
-        rows.append(cells)
-    lines = [tables.markdown_table(header, rows), "",
-             "Best in bold, second underlined; lower is better except δ. Lengths in mm, ROT in degrees."]
-    if comparison.baseline is not None:
-        lines.append(f"Changes against {comparison.runs[comparison.baseline].name}: ▼ down, ▲ up; "
-                     "green better, red worse.")
-    for note in comparison.notes:
-        lines.append(f"Note: {note}.")
+    def decorate(text, mark, change, better):
+        text = f"**{text}**" if mark == BEST else f"<u>{text}</u>" if mark == SECOND else text
+        if change:
+            colour = GREEN if better else RED
+            text += f' <span style="color:{colour}">{change}</span>' if better is not None else f" {change}"
+        return text
+
+    lines = [tables.markdown_table(_header(comparison), _rows(comparison, decorate)), ""]
+    lines += _legend(comparison, "Best in bold, second underlined")
+    lines += [f"Note: {note}." for note in comparison.notes]
+    return "\n".join(lines) + "\n"
+
+
+_LATEX_SPECIAL = {"\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_",
+                  "{": r"\{", "}": r"\}", "~": r"\textasciitilde{}", "^": r"\textasciicircum{}"}
+_LATEX_HEADER = {"δ<1.25": r"$\delta{<}1.25$", "δ<1.25²": r"$\delta{<}1.25^2$", "δ<1.25³": r"$\delta{<}1.25^3$"}
+
+
+def _latex_escape(text: str) -> str:
+    return "".join(_LATEX_SPECIAL.get(ch, ch) for ch in text)
+
+
+def comparison_latex(comparison: Comparison) -> str:
+    """A booktabs tabular (\\toprule, \\midrule, \\bottomrule): best \\textbf, second \\underline,
+    check marks as \\checkmark (amssymb), means as `m $\\pm$ s`."""
+    checks = _check_names(comparison)
+    depth = [c for c in TABLE_COLUMNS if c in DEPTH_COLUMNS]
+    pose = [c for c in TABLE_COLUMNS if c not in DEPTH_COLUMNS]
+    spec = "l" + "r" + "c" * len(checks) + "r" * len(TABLE_COLUMNS)
+    top, rules, col = ["", ""], [], 3
+    if checks:
+        top += [r"\multicolumn{2}{c}{Depth maps}", r"\multicolumn{2}{c}{Pose maps}"] + [""] * (len(checks) - 4)
+        rules += [rf"\cmidrule(lr){{{col}-{col + 1}}}", rf"\cmidrule(lr){{{col + 2}-{col + 3}}}"]
+        col += len(checks)
+    top += [rf"\multicolumn{{{len(depth)}}}{{c}}{{Depth}}", rf"\multicolumn{{{len(pose)}}}{{c}}{{Pose}}"]
+    rules += [rf"\cmidrule(lr){{{col}-{col + len(depth) - 1}}}",
+              rf"\cmidrule(lr){{{col + len(depth)}-{col + len(depth) + len(pose) - 1}}}"]
+    sub = ["Run", "$n$"] + [{"S3": "Stage 3", "joint": "Joint"}.get(c) or c.split(".")[1].capitalize() for c in checks]
+    sub += [_LATEX_HEADER.get(c, c) for c in TABLE_COLUMNS]
+
+    def decorate(text, mark, change, better):
+        # Numbers in text mode, so that \textbf makes their digits bold (it leaves math mode as it is).
+        text = "--" if text == tables.MISSING else text.replace(" ± ", r" $\pm$ ")
+        text = rf"\textbf{{{text}}}" if mark == BEST else rf"\underline{{{text}}}" if mark == SECOND else text
+        if change:
+            arrow = r"$\downarrow$" if change.startswith("▼") else r"$\uparrow$" if change.startswith("▲") else ""
+            text += r" {\scriptsize " + arrow + _latex_escape(change.lstrip("▼▲")) + "}"
+        return text
+
+    body = []
+    for cells in _rows(comparison, decorate):
+        label = _latex_escape(cells[0])
+        ticks = [r"\checkmark" if c == TICK else c for c in cells[2:2 + len(checks)]]
+        body.append(" & ".join([label, cells[1], *ticks, *cells[2 + len(checks):]]) + r" \\")
+    legend = [f"% {line}" for line in _legend(comparison, "Best in bold, second underlined")]
+    lines = ["% prism-eval compare; needs \\usepackage{booktabs} and \\usepackage{amssymb} (\\checkmark)", *legend,
+             *(f"% Note: {_latex_escape(n)}." for n in comparison.notes),
+             rf"\begin{{tabular}}{{{spec}}}", r"\toprule", " & ".join(top) + r" \\", " ".join(rules),
+             " & ".join(sub) + r" \\", r"\midrule", *body, r"\bottomrule", r"\end{tabular}"]
     return "\n".join(lines) + "\n"
 
 
 def comparison_csv(comparison: Comparison) -> str:
-    """The table as CSV: run, path, the columns, then (with a baseline) one change column each."""
-    header = ["run", "path", *tables.COLUMN_NAMES]
-    with_deltas = comparison.baseline is not None
-    if with_deltas:
-        header += [f"{name} change" for name in tables.COLUMN_NAMES]
-    rows = []
-    for r, run in enumerate(comparison.runs):
-        row: list[Any] = [run.name, str(run.path), *run.values]
-        if with_deltas:
-            row += comparison.deltas[r]
-        rows.append(row)
-    return tables.csv_table(header, rows)
+    """Long format (see `runs_frame`): one line per run and metric, every run (not the means), so
+    that any statistic can be taken again (`pandas.read_csv`, then groupby configuration)."""
+    buffer = io.StringIO()
+    runs_frame(comparison.runs).to_csv(buffer, index=False, lineterminator="\n")
+    return buffer.getvalue()
 
 
 def comparison_json(comparison: Comparison) -> dict:
-    """The table as a JSON-able dict (for --json)."""
+    """The table as a JSON-able dict (for --json): its rows with means, stds and marks, and the runs."""
+    def setup(s: RunSetup) -> dict:
+        return {"configuration": s.configuration, "preset": s.preset, "seed": s.seed,
+                "depth_maps": None if s.depth_maps is None else list(s.depth_maps),
+                "pose_maps": None if s.pose_maps is None else list(s.pose_maps), "stage3": s.stage3, "joint": s.joint,
+                "config_file": None if s.config_file is None else str(s.config_file)}
+
     return {
-        "columns": list(tables.COLUMN_NAMES),
-        "lower_is_better": tables.LOWER_IS_BETTER,
-        "baseline": None if comparison.baseline is None else comparison.runs[comparison.baseline].name,
-        "runs": [
-            {"name": run.name, "path": str(run.path), "protocol": run.protocol,
-             "values": dict(zip(tables.COLUMN_NAMES, run.values)),
-             "marks": dict(zip(tables.COLUMN_NAMES, comparison.marks[r])),
-             **({"changes": dict(zip(tables.COLUMN_NAMES, comparison.deltas[r]))}
-                if comparison.baseline is not None else {})}
-            for r, run in enumerate(comparison.runs)
+        "columns": list(TABLE_COLUMNS),
+        "lower_is_better": {c: tables.LOWER_IS_BETTER[c] for c in TABLE_COLUMNS},
+        "std": "sample standard deviation (ddof 1) over the runs of a row",
+        "baseline": None if comparison.baseline is None else comparison.rows[comparison.baseline].label,
+        "rows": [
+            {"label": row.label, "n": row.n, "runs": [comparison.runs[i].name for i in row.runs],
+             "configuration": row.setup.configuration, "seeds": [comparison.runs[i].setup.seed for i in row.runs],
+             "mean": dict(zip(TABLE_COLUMNS, row.mean)), "std": dict(zip(TABLE_COLUMNS, row.std)),
+             "marks": dict(zip(TABLE_COLUMNS, comparison.marks[r])),
+             **({"changes": dict(zip(TABLE_COLUMNS, comparison.deltas[r]))} if comparison.baseline is not None else {})}
+            for r, row in enumerate(comparison.rows)
         ],
+        "runs": [{"name": run.name, "path": str(run.path), "protocol": run.protocol, **setup(run.setup),
+                  "values": {c: run.value(c) for c in TABLE_COLUMNS}} for run in comparison.runs],
         "notes": comparison.notes,
     }
+
+
+# --- the chart -----------------------------------------------------------------------------------
+
+CHART_METRICS = (("AbsRel", "AbsRel"), ("ATE", "ATE (mm)"))
+CHART_DPI = 100
+
+
+def chart_size(n_rows: int) -> tuple[int, int]:
+    """(width, height) in pixels of the chart of `n_rows` rows: wider with more rows."""
+    width_in = max(8.0, 2.0 + 2 * 0.6 * n_rows)
+    return int(round(width_in * CHART_DPI)), int(round(4.5 * CHART_DPI))
+
+
+def comparison_chart(comparison: Comparison, path: str | Path) -> Path:
+    """A PNG of AbsRel and ATE per row: bars at the mean, error bars of one std over seeds, each
+    run's value as a dot; a metric no run measured says so in its panel.
+
+    Drawn on matplotlib's Agg canvas directly (no pyplot), so no display or global backend is
+    touched. Returns the path written.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    path = Path(path)
+    width, height = chart_size(len(comparison.rows))
+    figure = Figure(figsize=(width / CHART_DPI, height / CHART_DPI), dpi=CHART_DPI, layout="constrained")
+    FigureCanvasAgg(figure)
+    labels = [f"{row.label}\nn={row.n}" for row in comparison.rows]
+    for panel, (column, title) in enumerate(CHART_METRICS, start=1):
+        axes = figure.add_subplot(1, len(CHART_METRICS), panel)
+        c = TABLE_COLUMNS.index(column)
+        means = [row.mean[c] for row in comparison.rows]
+        x = range(len(labels))
+        if all(m is None for m in means):
+            axes.text(0.5, 0.5, f"{column}: not measured", ha="center", va="center", transform=axes.transAxes)
+        else:
+            axes.bar(x, [math.nan if m is None else m for m in means],
+                     yerr=[math.nan if row.std[c] is None else row.std[c] for row in comparison.rows],
+                     capsize=4, color="#4C72B0", ecolor="#222222")
+            for i, row in enumerate(comparison.rows):
+                values = [comparison.runs[k].value(column) for k in row.runs]
+                values = [v for v in values if v is not None]
+                if len(values) > 1:
+                    axes.plot([i] * len(values), values, "o", color="#DD8452", markersize=3, zorder=3)
+        axes.set_title(f"{title} (lower is better)")
+        axes.set_xticks(list(x), labels, rotation=45 if len(labels) > 3 else 0, ha="right" if len(labels) > 3 else "center")
+    figure.suptitle("mean over seeds, error bar ± 1 std (ddof 1), dots: runs")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        figure.savefig(path, dpi=CHART_DPI, format="png")
+    except OSError as exc:
+        raise InputError(path, f"cannot be written ({exc.strerror or exc})") from None
+    return path
+
+
+# --- output --------------------------------------------------------------------------------------
+
+
+def render(comparison: Comparison, fmt: str) -> str:
+    """The table as text in `fmt` (one of FORMATS, or "json")."""
+    if fmt == "json":
+        from prism.train.eval_report import json_safe
+
+        return json.dumps(json_safe(comparison_json(comparison)), indent=2, ensure_ascii=False) + "\n"
+    writers = {"text": comparison_text, "markdown": comparison_markdown, "latex": comparison_latex,
+               "csv": comparison_csv}
+    if fmt not in writers:
+        raise InputError("--format", f"expected one of {', '.join(FORMATS)}, got {fmt!r}")
+    return writers[fmt](comparison)
+
+
+def output_files(out: str | Path) -> list[tuple[Path, str]]:
+    """(file, format) that `--out PATH` writes: the format its suffix names (OUT_SUFFIXES), or,
+    for any other path, PATH.md, PATH.csv, PATH.tex and PATH.png."""
+    out = Path(out)
+    if out.suffix.lower() in OUT_SUFFIXES:
+        return [(out, OUT_SUFFIXES[out.suffix.lower()])]
+    return [(out.with_name(out.name + suffix), OUT_SUFFIXES[suffix]) for suffix in STEM_SUFFIXES]
+
+
+def write_outputs(comparison: Comparison, outs: Sequence[str | Path]) -> list[Path]:
+    """Write every file `outs` name (see `output_files`), each atomically; returns them."""
+    from prism.train.eval_report import write_text_atomic
+
+    written = []
+    for out in outs:
+        for file, fmt in output_files(out):
+            if fmt == "chart":
+                comparison_chart(comparison, file)
+            else:
+                try:
+                    file.parent.mkdir(parents=True, exist_ok=True)
+                    write_text_atomic(file, render(comparison, fmt))
+                except OSError as exc:
+                    raise InputError(file, f"cannot be written ({exc.strerror or exc})") from None
+            written.append(file)
+    return written

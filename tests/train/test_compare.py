@@ -1,4 +1,7 @@
-"""prism.train.compare and `prism-eval compare`: best bold, second underlined, baseline changes."""
+"""prism.train.compare and `prism-eval compare` on single runs: best and second marked, baseline changes.
+
+Rows grouped over seeds, check marks, LaTeX and the chart: test_compare_table3.py.
+"""
 
 from __future__ import annotations
 
@@ -104,13 +107,12 @@ def test_a_baseline_outside_the_runs_becomes_the_first_row(runs):
     assert [r.name for r in table.runs] == ["monodepth2", "shades", "prism"] and table.baseline == 0
 
 
-def test_csv_holds_the_values_and_changes(runs):
-    text = cmp.comparison_csv(cmp.compare_runs(runs, baseline=runs[0]))
-    rows = list(csv.DictReader(io.StringIO(text)))
-    assert [r["run"] for r in rows] == ["monodepth2", "shades", "prism"]
-    assert float(rows[2]["RMSE"]) == 6.1246
-    assert float(rows[2]["RMSE change"]) == pytest.approx(6.1246 - 6.3138)
-    assert rows[0]["ROT"] == ""
+def test_csv_is_long_one_line_per_run_and_metric(runs):
+    rows = list(csv.DictReader(io.StringIO(cmp.comparison_csv(cmp.compare_runs(runs, baseline=runs[0])))))
+    assert len(rows) == len(ROWS) * len(COLUMN_NAMES)
+    prism = {r["metric"]: r for r in rows if r["run"] == "prism"}
+    assert float(prism["RMSE"]["value"]) == 6.1246 and prism["ROT"]["value"] == ""
+    assert prism["RMSE"]["seed"] == "" and prism["RMSE"]["configuration"] == ""  # nothing recorded of training
 
 
 def test_runs_with_the_same_folder_name_are_told_apart(tmp_path: Path):
@@ -126,13 +128,24 @@ def test_different_protocols_are_noted(tmp_path: Path):
     assert table.notes and "pose protocol" in table.notes[0]
 
 
-def test_cli_compare_writes_markdown_and_csv(runs, tmp_path: Path):
+def test_cli_compare_prints_plain_text_and_out_stem_writes_markdown_csv_latex_and_chart(runs, tmp_path: Path):
     result = runner.invoke(app, ["compare", *map(str, runs), "--baseline", str(runs[0]),
-                                 "--out", str(tmp_path / "table.md")])
+                                 "--out", str(tmp_path / "table")])
+    assert result.exit_code == 0, result.output
+    assert "**" not in result.stdout and "<span" not in result.stdout and "<u>" not in result.stdout
+    assert "6.1246* ▼0.1892 (-3.0%)" in result.stdout
+    markdown = (tmp_path / "table.md").read_text()
+    assert '**6.1246** <span style="color:green">▼0.1892 (-3.0%)</span>' in markdown
+    assert (tmp_path / "table.csv").read_text().startswith("run,configuration,seed,metric,value")
+    assert (tmp_path / "table.tex").read_text().count(r"\bottomrule") == 1
+    assert (tmp_path / "table.png").stat().st_size > 0
+
+
+def test_cli_compare_out_with_a_suffix_writes_that_format_only(runs, tmp_path: Path):
+    result = runner.invoke(app, ["compare", *map(str, runs), "--out", str(tmp_path / "table.md"), "--format", "markdown"])
     assert result.exit_code == 0, result.output
     assert (tmp_path / "table.md").read_text() == result.stdout
-    assert (tmp_path / "table.csv").read_text().startswith("run,path,RMSE")
-    assert "**6.1246**" in result.stdout
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("table")) == ["table.md"]
 
 
 def test_cli_compare_of_a_folder_without_metrics_is_one_error_line(tmp_path: Path, runs):

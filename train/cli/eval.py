@@ -5,7 +5,8 @@
                        [--batch-size 16] [--strips 8] [--allow-other-maps] [--json]
     prism-eval predict --checkpoint CKPT (--video FILE [--camera CAMERA.yaml] | --store STORE --clip ID
                        | --images DIR [--fps 25]) --out DIR [--edges SPEC] [--lum SPEC] [--allow-other-maps]
-    prism-eval compare DIR1 DIR2 ... [--baseline DIR] [--out FILE] [--json]
+    prism-eval compare DIR1 DIR2 ... | SWEEP_EVAL [--baseline DIR] [--format text|markdown|latex|csv]
+                       [--out FILE.md|.tex|.csv|.png|STEM ...] [--json]
     prism-eval traj  --gt GT.txt --est EST.txt [--format tum|kitti] [--align sim3|se3|scale|none]
                      [--delta 1] [--protocol prism|simcol|sfmlearner] [--max-diff 0.01] [--json]
     prism-eval depth --gt DIR --pred DIR [--format c3vd|npy|png16] [--pred-format npy|png16]
@@ -568,34 +569,43 @@ def predict(
 # --- compare ------------------------------------------------------------------------------------
 
 
+class CompareFormat(str, Enum):
+    text = "text"
+    markdown = "markdown"
+    latex = "latex"
+    csv = "csv"
+
+
 @app.command()
 def compare(
-    runs: list[Path] = typer.Argument(..., help="prism-eval run output folders (or their metrics.json)."),
-    baseline: Optional[Path] = typer.Option(None, "--baseline", help="Mark changes against this run."),
-    out: Optional[Path] = typer.Option(
-        None, "--out", help="Write the table to FILE.md and FILE.csv (any suffix of FILE is replaced)."
-    ),
-    as_json: bool = typer.Option(False, "--json", help="Print the table as JSON."),
+    runs: list[Path] = typer.Argument(
+        ..., help="prism-eval run output folders (or their metrics.json), or folders holding several, "
+                  "such as an evaluated sweep (EVAL/<run>/metrics.json)."),
+    baseline: Optional[Path] = typer.Option(None, "--baseline", help="Mark changes against this run's row."),
+    fmt: CompareFormat = typer.Option(
+        CompareFormat.text, "--format", help="What is printed: text (aligned, best *, second '), markdown, "
+                                             "latex (booktabs) or csv (one line per run and metric)."),
+    out: Optional[list[Path]] = typer.Option(
+        None, "--out", help="Also write the table to FILE, in the format its suffix names: .txt .md .tex .csv "
+                            ".json, or .png (bar chart of AbsRel and ATE, error bars over seeds); any other "
+                            "path is a stem: STEM.md, STEM.csv, STEM.tex and STEM.png. Repeatable."),
+    as_json: bool = typer.Option(False, "--json", help="Print the table as JSON (instead of --format)."),
 ) -> None:
-    """One table across runs, as the paper's: best in bold, second underlined, changes marked."""
+    """One table across runs, shaped like the paper's Table 3.
+
+    Runs that differ only in the training seed (read from the config.yaml beside each evaluated
+    checkpoint) form one row: mean ± std over them, n runs. Check marks say which maps DepthNet
+    and PoseNet take and whether the checkpoint is after stage 3; then depth, then pose metrics.
+    The best value of each column is marked, and the second.
+    """
     from prism.train import compare as comparing
 
     table = comparing.compare_runs(runs, baseline)
-    markdown = comparing.comparison_markdown(table)
-    if out is not None:
-        stem = out.with_suffix("") if out.suffix in (".md", ".csv") else out
-        try:
-            stem.parent.mkdir(parents=True, exist_ok=True)
-            stem.with_name(stem.name + ".md").write_text(markdown, encoding="utf-8")
-            stem.with_name(stem.name + ".csv").write_text(comparing.comparison_csv(table), encoding="utf-8")
-        except OSError as exc:
-            raise InputError(out, f"cannot be written ({exc.strerror or exc})") from None
+    if out:
+        comparing.write_outputs(table, out)
     for note in table.notes:
         typer.echo(f"warning: {note}", err=True)
-    if as_json:
-        typer.echo(json.dumps(_json_safe(comparing.comparison_json(table)), indent=2, ensure_ascii=False))
-    else:
-        typer.echo(markdown.rstrip())
+    typer.echo(comparing.render(table, "json" if as_json else fmt.value).rstrip())
 
 
 def main() -> None:
