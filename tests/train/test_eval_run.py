@@ -524,3 +524,16 @@ def test_a_pickled_checkpoint_is_refused_without_torchs_warning(setup, tmp_path:
     result = invoke("run", "--checkpoint", path, "--manifest", setup["manifest"], "--out", tmp_path / "e")
     assert_one_error_line(result, str(path), "refused: not a plain weights file")
     assert not [w for w in recwarn if issubclass(w.category, UserWarning)], [str(w.message) for w in recwarn]
+
+
+def test_compare_reads_what_a_real_run_trained_from_its_checkpoints_config_yaml(setup, evaluated):
+    """The predictor entry `run` writes and the config.yaml the trainer writes are what compare reads."""
+    from prism.train import compare as cmp
+
+    out, _ = evaluated
+    table = cmp.compare_runs([out])
+    setup_ = table.runs[0].setup
+    assert setup_.config_file == setup["trained"].parent / "config.yaml" and setup_.seed == 1
+    assert (setup_.depth_maps, setup_.pose_maps, setup_.stage3, setup_.configuration) == (("lum",), ("edge",), False,
+                                                                                          "dlpe")
+    assert not table.notes
