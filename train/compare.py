@@ -22,6 +22,7 @@ run and metric), `comparison_chart` (PNG bars of AbsRel and ATE per row, error b
 
 from __future__ import annotations
 
+import dataclasses
 import io
 import json
 import math
@@ -118,7 +119,7 @@ class Row:
     """One row of the table: a run, or runs that differ only in the seed.
 
     Attributes:
-        label: the run's name (one run), else its preset or configuration name.
+        label: the run's name (one run), else its configuration (see `_label`).
         runs: indices into `Comparison.runs`.
         setup: the first run's setup (the others differ only in the seed).
         mean, std: per column of TABLE_COLUMNS, over the runs that measured it (std None with
@@ -224,11 +225,18 @@ def find_runs(paths: Sequence[str | Path]) -> list[Path]:
     return found
 
 
-def _config_file(checkpoint: Path) -> Path | None:
-    """The config.yaml of the run folder a checkpoint is in (RUN/stage3.pt, RUN/checkpoints/x.pt)."""
-    for folder in (checkpoint.parent, checkpoint.parent.parent):
-        if (folder / "config.yaml").is_file():
-            return folder / "config.yaml"
+def _config_file(checkpoint: Path, folder: Path) -> Path | None:
+    """The config.yaml of the run folder a checkpoint is in (RUN/stage3.pt, RUN/checkpoints/x.pt).
+
+    A relative checkpoint path is as `prism-eval run` was given it: from the current folder, or,
+    when compare runs elsewhere, from a folder above the evaluation `folder` (where `run` ran).
+    """
+    bases = [Path()] if checkpoint.is_absolute() else [Path(), *Path(folder).resolve().parents]
+    for base in bases:
+        path = base / checkpoint
+        for run in (path.parent, path.parent.parent):
+            if (run / "config.yaml").is_file():
+                return run / "config.yaml"
     return None
 
 
@@ -251,8 +259,7 @@ def run_setup(folder: Path, doc: Mapping[str, Any]) -> tuple[RunSetup, list[str]
 
     The maps and the evaluated stage come from metrics.json's "predictor" (the checkpoint as it
     was loaded); the seed, the edge loss and the grouping key from the config.yaml of the
-    checkpoint's run folder (a relative checkpoint path is taken from the current folder, as
-    `prism-eval run` was given it).
+    checkpoint's run folder (a relative checkpoint path is found as `_config_file` says).
 
     Raises:
         InputError: that config.yaml exists but is not a YAML mapping.
@@ -264,7 +271,7 @@ def run_setup(folder: Path, doc: Mapping[str, Any]) -> tuple[RunSetup, list[str]
     stage3 = str(predictor.get("stage")) == "3"
     preset = predictor.get("preset")
     checkpoint = predictor.get("checkpoint")
-    config_file = _config_file(Path(checkpoint)) if checkpoint else None
+    config_file = _config_file(Path(checkpoint), folder) if checkpoint else None
     if config_file is None:
         configuration = _configuration_name(depth_maps, pose_maps) + ("+s3" if stage3 else "")
         note = (f"{folder.name}: no config.yaml found beside its checkpoint {checkpoint}; its seed is unknown, "
@@ -287,9 +294,9 @@ def run_setup(folder: Path, doc: Mapping[str, Any]) -> tuple[RunSetup, list[str]
                for name in _RESULT_SECTIONS}
     evaluation = {k: v for k, v in doc["options"].items() if k != "batch_size"}
     test = (doc.get("inputs") or {}).get("manifest") if isinstance(doc.get("inputs"), Mapping) else None
-    key = json.dumps({"trained": trained, "depth_maps": depth_maps, "pose_maps": pose_maps, "stage": predictor.get("stage"),
-                      "evaluation": evaluation, "protocol": doc.get("protocol"), "test": test},
-                     sort_keys=True, default=str)
+    key = json.dumps({"trained": trained, "depth_maps": depth_maps, "pose_maps": pose_maps,
+                      "stage": predictor.get("stage"), "evaluation": evaluation, "protocol": doc.get("protocol"),
+                      "test": test}, sort_keys=True, default=str)
     return RunSetup(depth_maps, pose_maps, stage3, joint, configuration, preset or run.get("preset"),
                     seed if isinstance(seed, int) else None, config_file, key), []
 
@@ -394,11 +401,15 @@ def _groups(runs: Sequence[RunRow]) -> tuple[list[list[int]], list[str]]:
 
 
 def _label(runs: Sequence[RunRow], group: Sequence[int]) -> str:
-    if len(group) == 1:
+    """A run's name; for runs over seeds their configuration (dlpe+s3, dlpe+joint), with the preset
+    in front where it names the row otherwise (prism (dlpe+s3))."""
+    first = runs[group[0]].setup
+    if len(group) == 1 or not first.configuration:
         return runs[group[0]].name
     presets = {runs[i].setup.preset for i in group}
-    first = runs[group[0]].setup
-    return first.preset if len(presets) == 1 and first.preset else (first.configuration or runs[group[0]].name)
+    preset = first.preset if len(presets) == 1 else None
+    plain = first.configuration.removesuffix("+joint").removesuffix("+s3")
+    return first.configuration if preset in (None, first.configuration, plain) else f"{preset} ({first.configuration})"
 
 
 def compare_runs(paths: Sequence[str | Path], baseline: str | Path | None = None) -> Comparison:
@@ -443,8 +454,8 @@ def compare_runs(paths: Sequence[str | Path], baseline: str | Path | None = None
                 tuple(int(stats.loc[(r, m), "count"]) for m in TABLE_COLUMNS)) for r, group in enumerate(groups)]
     labels = [row.label for row in rows]
     if len(set(labels)) < len(labels):  # two rows of one preset that differ in something else: name their runs
-        rows = [Row(f"{row.label} [{runs[row.runs[0]].name}]" if labels.count(row.label) > 1 and row.n > 1 else row.label,
-                    row.runs, row.setup, row.mean, row.std, row.counts) for row in rows]
+        rows = [dataclasses.replace(row, label=f"{row.label} [{runs[row.runs[0]].name}]")
+                if labels.count(row.label) > 1 and row.n > 1 else row for row in rows]
     # Ranked as printed (4 decimals): means that print alike tie rather than differ by float noise.
     column_marks = [rank_marks([None if row.mean[c] is None else round(row.mean[c], 4) for row in rows],
                                tables.LOWER_IS_BETTER[name]) for c, name in enumerate(TABLE_COLUMNS)]
@@ -703,7 +714,8 @@ def comparison_chart(comparison: Comparison, path: str | Path) -> Path:
                 if len(values) > 1:
                     axes.plot([i] * len(values), values, "o", color="#DD8452", markersize=3, zorder=3)
         axes.set_title(f"{title} (lower is better)")
-        axes.set_xticks(list(x), labels, rotation=45 if len(labels) > 3 else 0, ha="right" if len(labels) > 3 else "center")
+        tilted = len(labels) > 3  # long rows of labels would overlap
+        axes.set_xticks(list(x), labels, rotation=45 if tilted else 0, ha="right" if tilted else "center")
     figure.suptitle("mean over seeds, error bar ± 1 std (ddof 1), dots: runs")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)

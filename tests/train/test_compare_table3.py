@@ -52,8 +52,9 @@ def write_eval(folder: Path, noise: float, seed: int, predictor: dict) -> Path:
     rng = np.random.default_rng(seed + int(noise * 1000))
     options = EvalOptions()
     gt_depth = rng.uniform(10.0, 60.0, size=(N_FRAMES, 16, 16))
-    depth_frames = [metrics.depth_frame_metrics(gt_depth[i], gt_depth[i] * np.exp(noise * rng.standard_normal((16, 16))),
-                                                options.depth, clip="c", frame=i) for i in range(N_FRAMES)]
+    pred_depth = gt_depth * np.exp(noise * rng.standard_normal(gt_depth.shape))
+    depth_frames = [metrics.depth_frame_metrics(gt_depth[i], pred_depth[i], options.depth, clip="c", frame=i)
+                    for i in range(N_FRAMES)]
     gt = _trajectory(N_FRAMES)
     est = gt.copy()
     est[:, :3, 3] += noise * 10 * rng.standard_normal((N_FRAMES, 3))
@@ -212,7 +213,8 @@ def test_cli_over_a_sweep_folder_prints_text_and_writes_every_format(sweep, tmp_
     assert "**" in (tmp_path / "t" / "table.md").read_text()
 
 
-@pytest.mark.parametrize("fmt, mark", [("markdown", "| run | n |"), ("latex", r"\toprule"), ("csv", "run,configuration,seed")])
+@pytest.mark.parametrize("fmt, mark", [("markdown", "| run | n |"), ("latex", r"\toprule"),
+                                       ("csv", "run,configuration,seed")])
 def test_cli_format_picks_what_is_printed(sweep, fmt, mark):
     result = runner.invoke(app, ["compare", str(sweep / "SWEEP_EVAL"), "--format", fmt])
     assert result.exit_code == 0, result.output
@@ -220,11 +222,15 @@ def test_cli_format_picks_what_is_printed(sweep, fmt, mark):
 
 
 def test_cli_out_suffix_picks_the_format(sweep, tmp_path):
-    result = runner.invoke(app, ["compare", str(sweep / "SWEEP_EVAL"), "--out", str(tmp_path / "t.tex"),
-                                 "--out", str(tmp_path / "bars.png")])
+    outs = ["t.tex", "bars.png", "t.txt", "t.json"]
+    args = [a for o in outs for a in ("--out", str(tmp_path / o))]
+    result = runner.invoke(app, ["compare", str(sweep / "SWEEP_EVAL"), *args])
     assert result.exit_code == 0, result.output
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["bars.png", "t.tex"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(outs)
     assert (tmp_path / "t.tex").read_text().startswith("% prism-eval compare")
+    assert (tmp_path / "t.txt").read_text() == result.stdout  # the default print is the text table
+    rows = json.loads((tmp_path / "t.json").read_text())["rows"]
+    assert [r["label"] for r in rows] == ["baseline", "dlpe+s3", "other"]
 
 
 def test_a_folder_without_any_evaluation_is_one_error_line(sweep):
@@ -283,3 +289,29 @@ def test_the_baseline_row_is_a_configuration_and_changes_are_of_its_mean(sweep, 
     dlpe = next(i for i, r in enumerate(with_base.rows) if r.label == "dlpe+s3")
     assert with_base.deltas[dlpe][c] == pytest.approx(row(table, "dlpe+s3").mean[c] - row(table, "baseline").mean[c])
     assert "▼" in cmp.comparison_text(with_base) and "<span" not in cmp.comparison_text(with_base)
+
+
+def test_rows_of_the_joint_edge_loss_and_of_prism_are_named_and_marked(tmp_path):
+    for seed in (0, 1):
+        for name, preset, extra in (("joint", "dlpe", {"loss": {"edge_loss": "joint"}}), ("plain", "dlpe", {}),
+                                    ("prism", "prism", {})):
+            predictor = write_training_run(tmp_path / "runs" / f"{name}_seed{seed}", preset, seed, **extra)
+            write_eval(tmp_path / "eval" / f"{name}_seed{seed}", 0.1, seed, predictor)
+    table = cmp.compare_runs([tmp_path / "eval"])
+    assert [(r.label, r.n) for r in table.rows] == [("dlpe+joint", 2), ("dlpe", 2), ("prism (dlpe+s3)", 2)]
+    text = cmp.comparison_text(table)
+    header = text.splitlines()[0]
+    assert header.split()[2:8] == ["D.edge", "D.lum", "P.edge", "P.lum", "S3", "joint"]
+    start = header.index("joint")
+    assert [line[start:start + 5].strip() for line in text.splitlines()[2:5]] == ["✓", "", ""]
+    assert "joint: trained with the joint edge loss" in text
+
+
+def test_a_relative_checkpoint_path_is_found_from_where_run_ran(tmp_path, monkeypatch):
+    predictor = write_training_run(tmp_path / "runs" / "r", "dlpe+s3", 3)
+    predictor["checkpoint"] = "runs/r/stage3.pt"  # as `prism-eval run` was given it, in tmp_path
+    write_eval(tmp_path / "eval" / "r", 0.05, 0, predictor)
+    (tmp_path / "elsewhere").mkdir()
+    monkeypatch.chdir(tmp_path / "elsewhere")
+    table = cmp.compare_runs([Path("../eval")])
+    assert table.runs[0].setup.seed == 3 and not table.notes
