@@ -44,7 +44,6 @@ __all__ = ["RunSetup", "RunRow", "Row", "Comparison", "TABLE_COLUMNS", "FORMATS"
 
 BEST, SECOND = "best", "second"
 GREEN, RED = "green", "red"
-MAPS = ("edge", "lum")
 #: The metric columns in Table 3's order: depth (errors, then the delta accuracies), then pose.
 TABLE_COLUMNS: tuple[str, ...] = (tuple(c[0] for c in PAPER_COLUMNS if c[1] == "depth")
                                   + tuple(c[0] for c in PAPER_COLUMNS if c[1] == "pose"))
@@ -254,15 +253,16 @@ def _maps(value: Any) -> tuple[str, ...] | None:
     return tuple(str(v) for v in value) if isinstance(value, (list, tuple)) else None
 
 
-def run_setup(folder: Path, doc: Mapping[str, Any]) -> tuple[RunSetup, list[str]]:
-    """What the run in `folder` trained (see RunSetup), and notes on what could not be read.
+def run_setup(folder: Path, doc: Mapping[str, Any], name: str | None = None) -> tuple[RunSetup, list[str]]:
+    """What the run in `folder` (called `name` in notes) trained (see RunSetup), and notes on what
+    could not be read.
 
     The maps and the evaluated stage come from metrics.json's "predictor" (the checkpoint as it
     was loaded); the seed, the edge loss and the grouping key from the config.yaml of the
     checkpoint's run folder (a relative checkpoint path is found as `_config_file` says).
 
     Raises:
-        InputError: that config.yaml exists but is not a YAML mapping.
+        InputError: that config.yaml exists but cannot be read, or is not a YAML mapping.
     """
     predictor = doc.get("predictor") if isinstance(doc.get("predictor"), Mapping) else {}
     depth_maps, pose_maps = _maps(predictor.get("depth_maps")), _maps(predictor.get("pose_maps"))
@@ -274,8 +274,9 @@ def run_setup(folder: Path, doc: Mapping[str, Any]) -> tuple[RunSetup, list[str]
     config_file = _config_file(Path(checkpoint), folder) if checkpoint else None
     if config_file is None:
         configuration = _configuration_name(depth_maps, pose_maps) + ("+s3" if stage3 else "")
-        note = (f"{folder.name}: no config.yaml found beside its checkpoint {checkpoint}; its seed is unknown, "
-                "so it is not averaged with other seeds")
+        where = f"beside its checkpoint {checkpoint}" if checkpoint else "(metrics.json names no checkpoint)"
+        note = (f"{name or folder.name}: no config.yaml found {where}; its seed is unknown, so it is not averaged "
+                "with other seeds")
         return RunSetup(depth_maps, pose_maps, stage3, None, configuration, preset), [note]
     try:
         config = yaml.safe_load(config_file.read_text(encoding="utf-8"))
@@ -412,6 +413,24 @@ def _label(runs: Sequence[RunRow], group: Sequence[int]) -> str:
     return first.configuration if preset in (None, first.configuration, plain) else f"{preset} ({first.configuration})"
 
 
+def _table_rows(runs: Sequence[RunRow], groups: Sequence[Sequence[int]]) -> list[Row]:
+    """The rows of `groups` (indices into `runs`): labels, and per column mean, std and count."""
+    frame = runs_frame(runs)
+    frame["row"] = frame["run"].map({runs[i].name: r for r, group in enumerate(groups) for i in group})
+    stats = frame.groupby(["row", "metric"])["value"].agg(["mean", "std", "count"])
+
+    def stat(r: int, what: str) -> tuple:
+        values = (stats.loc[(r, metric), what] for metric in TABLE_COLUMNS)
+        return tuple(None if pd.isna(v) else (int(v) if what == "count" else float(v)) for v in values)
+
+    rows = [Row(_label(runs, group), tuple(group), runs[group[0]].setup, stat(r, "mean"), stat(r, "std"),
+                stat(r, "count")) for r, group in enumerate(groups)]
+    labels = [row.label for row in rows]
+    # Two rows over seeds of one configuration that differ in something else: name their first runs.
+    return [dataclasses.replace(row, label=f"{row.label} [{runs[row.runs[0]].name}]")
+            if labels.count(row.label) > 1 and row.n > 1 else row for row in rows]
+
+
 def compare_runs(paths: Sequence[str | Path], baseline: str | Path | None = None) -> Comparison:
     """Read the runs, group them by configuration and rank every column.
 
@@ -434,28 +453,16 @@ def compare_runs(paths: Sequence[str | Path], baseline: str | Path | None = None
     notes: list[str] = []
     runs = []
     for name, folder, (_, doc) in zip(names, folders, loaded):
-        setup, setup_notes = run_setup(folder, doc)
+        setup, setup_notes = run_setup(folder, doc, name)
         notes += setup_notes
         runs.append(RunRow(name, folder, tuple(tables.table_values(doc["overall"]["table"])),
                            str(doc.get("protocol")), doc["options"], setup))
     groups, group_notes = _groups(runs)
     notes = _differences([d for _, d in loaded], names) + notes + group_notes
 
-    frame = runs_frame(runs)
-    frame["row"] = frame["run"].map({runs[i].name: r for r, group in enumerate(groups) for i in group})
-    stats = frame.groupby(["row", "metric"])["value"].agg(["mean", "std", "count"])
-
-    def stat(r: int, metric: str, what: str) -> float | None:
-        value = stats.loc[(r, metric), what]
-        return None if pd.isna(value) else float(value)
-
-    rows = [Row(_label(runs, group), tuple(group), runs[group[0]].setup,
-                tuple(stat(r, m, "mean") for m in TABLE_COLUMNS), tuple(stat(r, m, "std") for m in TABLE_COLUMNS),
-                tuple(int(stats.loc[(r, m), "count"]) for m in TABLE_COLUMNS)) for r, group in enumerate(groups)]
-    labels = [row.label for row in rows]
-    if len(set(labels)) < len(labels):  # two rows of one preset that differ in something else: name their runs
-        rows = [dataclasses.replace(row, label=f"{row.label} [{runs[row.runs[0]].name}]")
-                if labels.count(row.label) > 1 and row.n > 1 else row for row in rows]
+    rows = _table_rows(runs, groups)
+    notes += [f"{row.label}: {name} was measured in {count} of its {row.n} runs; its mean is over those"
+              for row in rows for name, count in zip(TABLE_COLUMNS, row.counts) if 0 < count < row.n]
     # Ranked as printed (4 decimals): means that print alike tie rather than differ by float noise.
     column_marks = [rank_marks([None if row.mean[c] is None else round(row.mean[c], 4) for row in rows],
                                tables.LOWER_IS_BETTER[name]) for c, name in enumerate(TABLE_COLUMNS)]
@@ -482,24 +489,25 @@ def _change(delta: float, base: float, lower_is_better: bool) -> tuple[str, bool
     return f"{arrow}{abs(delta):.4f}{percent}", (delta < 0) == lower_is_better
 
 
-def _number(row: Row, c: int, plus_minus: str = " ± ") -> str:
+def _number(row: Row, c: int) -> str:
+    """"mean ± std" of column `c` (the mean alone for one run), MISSING when not measured."""
     mean, std = row.mean[c], row.std[c]
     text = tables.format_value(mean)
     if mean is not None and std is not None:
-        text += plus_minus + tables.format_value(std)
+        text += " ± " + tables.format_value(std)
     return text
 
 
-def _checks(comparison: Comparison, row: Row, tick: str = TICK, unknown: str = "?") -> list[str]:
-    """The check-mark cells of a row: D.edge D.lum P.edge P.lum S3 (and joint)."""
+def _checks(comparison: Comparison, row: Row) -> list[str]:
+    """The check-mark cells of a row: D.edge D.lum P.edge P.lum S3 (and joint): TICK, "" or "?"."""
     s = row.setup
     cells = []
     for _, kind, name in _CHECK_COLUMNS:
         maps = s.depth_maps if kind == "depth" else s.pose_maps if kind == "pose" else None
         value = s.stage3 if kind == "stage3" else (None if maps is None else name in maps)
-        cells.append(unknown if value is None else tick if value else "")
+        cells.append("?" if value is None else TICK if value else "")
     if comparison.has_joint:
-        cells.append(unknown if s.joint is None else tick if s.joint else "")
+        cells.append("?" if s.joint is None else TICK if s.joint else "")
     return cells
 
 

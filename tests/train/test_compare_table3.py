@@ -315,3 +315,17 @@ def test_a_relative_checkpoint_path_is_found_from_where_run_ran(tmp_path, monkey
     monkeypatch.chdir(tmp_path / "elsewhere")
     table = cmp.compare_runs([Path("../eval")])
     assert table.runs[0].setup.seed == 3 and not table.notes
+
+
+def test_a_metric_missing_in_some_seeds_is_averaged_over_the_others_and_noted(tmp_path):
+    for seed in (0, 1, 2):
+        write_eval(tmp_path / "eval" / f"s{seed}", 0.1, seed, write_training_run(tmp_path / "runs" / f"s{seed}",
+                                                                                 "dlpe+s3", seed))
+    doc = json.loads((tmp_path / "eval" / "s2" / "metrics.json").read_text())
+    doc["overall"]["table"]["ATE"] = None
+    (tmp_path / "eval" / "s2" / "metrics.json").write_text(json.dumps(doc))
+    table = cmp.compare_runs([tmp_path / "eval"])
+    c = cmp.TABLE_COLUMNS.index("ATE")
+    values = [overall(tmp_path / "eval" / f"s{s}", "ATE") for s in (0, 1)]
+    assert table.rows[0].mean[c] == pytest.approx(np.mean(values)) and table.rows[0].counts[c] == 2
+    assert "dlpe+s3: ATE was measured in 2 of its 3 runs; its mean is over those" in table.notes
