@@ -72,7 +72,7 @@ def _train_and_eval(work: Path, name: str, manifest: str, preset: str, size: int
     run = work / "runs" / name
     _run("prism-train", ["--manifest", manifest, "--preset", preset, "--size", str(size), "--batch-size", "8",
                          "--device", "cpu", "--workers", "0", "--seed", "0", "--log-every", "10",
-                         "--max-steps", str(steps), "--epochs", "1000", "--out", str(run)])
+                         "--max-steps", str(steps), "--epochs", "1000", "--save-init", "--out", str(run)])
     results = {}
     for label, ckpt in (("initial", "init.pt"), ("trained", checkpoint)):
         out = work / "eval" / f"{name}_{label}"

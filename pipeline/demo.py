@@ -126,8 +126,9 @@ def stages(cfg: DemoConfig) -> list[tuple[str, list[tuple[str, list[str]]]]]:
                             "--split", "all", "--out", test]),
         ]),
         ("train the prism preset (stage 2, then stage 3)", [
+            # --save-init: init.pt, the untrained networks evaluated beside the trained ones below.
             ("prism-train", [*common_train, "--out", str(run), "--max-steps", str(cfg.train_steps),
-                             "--epochs", "1000"]),
+                             "--epochs", "1000", "--save-init"]),
         ]),
         ("evaluate on the C3VD-like test set", [
             ("prism-eval", ["run", "--checkpoint", str(run / "init.pt"), "--manifest", test,

@@ -209,8 +209,9 @@ def one_thread():
 
 
 def test_kill_9_during_train_then_resume_logs_the_losses_of_an_uninterrupted_run(tmp_path: Path, one_thread):
-    # 1 clip x 4 triplets, batch 2: 2 steps an epoch, 2 epochs, a checkpoint after each (the
-    # checkpoints, Adam state included, are 300 MB: the expensive part on a small machine).
+    # 1 clip x 4 triplets, batch 2: 2 steps an epoch, 2 epochs, checkpoints after each (the epoch
+    # file's weights, then last.pt with Adam's state: 430 MB, the expensive part on a small machine).
+    # The epoch file is written before last.pt, so a last.pt means its epoch's weights are there.
     manifest = make_manifest(make_store(tmp_path / "s.zarr", n_clips=1, n_frames=6, size=64), tmp_path / "m.json").path
     straight = tmp_path / "straight"
     assert runner.invoke(train_app, _train_args(manifest, straight)).exit_code == 0

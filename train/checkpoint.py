@@ -1,20 +1,23 @@
 """Checkpoints: one file holding everything needed to rebuild and resume a run.
 
-What prism.train.loop writes (epoch checkpoints, last.pt, best-stage<S>.pt, stage<S>.pt):
+What prism.train.loop writes in every checkpoint (epoch checkpoints, best-stage<S>.pt,
+stage<S>.pt, init.pt with --save-init, last.pt): the weights payload, what prism-eval and
+`--init checkpoint:FILE` read,
 
     {"format": "prism-checkpoint/1", "version": ..., "config": {...}, "task": "depth_pose" | "edgenet",
-     "stage": "2", "models": {"depth": state_dict, "pose": state_dict}, "optimizer": state_dict,
-     "epoch": completed epochs of the stage, "step_in_epoch": steps into the next one,
-     "step": optimiser steps of the stage, "best": lowest validation value so far (inf without one),
-     "best_metric": its name or None, "rng": {"automask": ByteTensor, "jitter": ByteTensor},
+     "stage": "2", "models": {"depth": state_dict, "pose": state_dict},
+     "epoch": completed epochs of the stage, "step": optimiser steps of the stage (0 in init.pt),
+     "best": lowest validation value so far (inf without one), "best_metric": its name or None,
      "maps": what made each map the task reads (prism.train.map_record),
      "record": the run's record as of this checkpoint (init spec and weight sha256s, the stages,
                stage 3's start checkpoint and the rule that chose it; the `record` section of
                config.yaml)}
 
-`init.pt` holds the networks before the first step: config, task, stage, models, step 0,
-maps and record, no optimiser. No checkpoint holds a non-finite weight or buffer: the loop
-checks with `first_nonfinite` before every write and stops the run instead.
+and in last.pt alone, what `--resume` needs besides: "optimizer": state_dict (Adam's two
+moments per trained weight: twice the trained networks' size), "step_in_epoch": steps into the
+next epoch, "rng": {"automask": ByteTensor, "jitter": ByteTensor}. No checkpoint holds a
+non-finite weight or buffer: the loop checks with `first_nonfinite` before every write and stops
+the run instead.
 
 Written to a temporary file in the same folder and swapped in with `os.replace`, so a crash
 mid-write never leaves a truncated checkpoint. Loaded with `weights_only=True`: a checkpoint is
@@ -58,9 +61,9 @@ def save_checkpoint(payload: dict[str, Any], path: Path) -> None:
 def link_checkpoint(source: Path, path: Path) -> None:
     """Make `path` another name of the checkpoint `source`, atomically (no second write).
 
-    A full checkpoint with Adam state is hundreds of MB; the epoch file, last.pt and best.pt of
-    one moment are the same bytes, so they share them through a hard link (a copy where the
-    file system has no links).
+    A checkpoint is about 100 MB at the default network size; the epoch file, stage<S>.pt and
+    best-stage<S>.pt of one moment are the same bytes, so they share them through a hard link
+    (a copy where the file system has no links).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

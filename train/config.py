@@ -154,6 +154,9 @@ class RunConfig:
         max_bad_steps: consecutive non-finite losses that stop the run.
         tensorboard: write TensorBoard events when the package is installed.
         image_every: steps between TensorBoard depth-map images.
+        keep_epochs: per-epoch checkpoints (checkpoints/stage<S>_epoch<E>.pt, weights only) kept
+            per stage, the newest; older ones are deleted as new ones are written; 0 writes none.
+        save_init: write init.pt, the networks before the first step (weights only).
     """
 
     out: str = "runs/prism"
@@ -167,6 +170,8 @@ class RunConfig:
     max_bad_steps: int = 20
     tensorboard: bool = True
     image_every: int = 200
+    keep_epochs: int = 2
+    save_init: bool = False
 
 
 @dataclass(frozen=True)
@@ -206,6 +211,7 @@ class TrainConfig:
             (self.data.val_max_depth > 0, "data.val_max_depth must be > 0 (mm)"),
             (self.run.log_every >= 1, "run.log_every must be >= 1"),
             (self.run.image_every >= 1, "run.image_every must be >= 1"),
+            (self.run.keep_epochs >= 0, "run.keep_epochs must be >= 0 (0: no per-epoch checkpoints)"),
             (0 < self.model.min_depth < self.model.max_depth, "model: need 0 < min_depth < max_depth"),
         ]
         for ok, message in checks:

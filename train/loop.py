@@ -5,14 +5,24 @@ Run folder:
     <out>/config.yaml                 the full config of the run, and its `record` section
     <out>/metrics.jsonl               one line per log interval and per validation
     <out>/checkpoints/stage2_epoch001.pt ...
+                                      the weights at the end of each epoch: the newest
+                                      `run.keep_epochs` of each stage (--keep-epochs; older ones
+                                      are deleted as new ones are written)
     <out>/stage2.pt, stage3.pt        the final weights of each stage
-    <out>/init.pt                     the networks before the first step (weights only)
-    <out>/last.pt                     the latest state (end of every epoch, and on Ctrl-C)
+    <out>/init.pt                     the networks before the first step, with `run.save_init`
+                                      (--save-init) only
+    <out>/last.pt                     the latest state (end of every epoch, and on Ctrl-C): the only
+                                      file with what --resume needs (optimiser, generators, position)
     <out>/best-stage2.pt, best-stage3.pt
                                       each stage's best validation (with a validation manifest: loss,
                                       or depth abs_rel when ground truth exists; the checkpoint's
                                       "best_metric" names which, see prism.train.validate)
     <out>/tensorboard/                TensorBoard events, when the optional package is installed
+
+Every file but last.pt is weights only (prism.train.checkpoint: the networks, config, task,
+stage, step, maps and record; what prism-eval loads): Adam's two moments per trained weight would
+triple a stage-2 file (107 MB of weights at the default size, 322 MB with them), and only
+--resume reads them. Files of one moment share their bytes through hard links.
 
 Stage 3 of a `--stage all` run starts from stage 2's best-stage2.pt when a validation manifest
 chose one, else from stage 2's last weights (stage2.pt); the rule, the file and its sha256 are
@@ -171,7 +181,7 @@ class Trainer:
         #: What the run did so far (see the module docstring); in config.yaml and every checkpoint.
         self.record: dict[str, Any] = {}
         self._caller_record = dict(record or {})
-        self._last_good = "none"  # the last checkpoint written, named in a TrainingError
+        self._last_good: str | None = None  # the last checkpoint written, named in a TrainingError
 
     # --- pieces ------------------------------------------------------------------------------
 
@@ -209,22 +219,40 @@ class Trainer:
         with open(self.out / "metrics.jsonl", "a") as handle:
             handle.write(json.dumps(record, sort_keys=True) + "\n")
 
-    def _payload(self, task, optimizer, state: StageState, generators: dict[str, torch.Generator]) -> dict[str, Any]:
+    def _weights_payload(self, task, state: StageState) -> dict[str, Any]:
+        """What evaluation and --init checkpoint:FILE read: the networks and what they are."""
         return {
             "config": self.config.to_dict(),
             "task": task.task_name,
             "stage": state.stage,
             "models": {name: m.state_dict() for name, m in task.models().items()},
-            "optimizer": optimizer.state_dict(),
             "epoch": state.epoch,
-            "step_in_epoch": state.step_in_epoch,
             "step": state.step,
             "best": state.best,
             "best_metric": state.best_metric,
-            "rng": {name: g.get_state() for name, g in generators.items()},
             "maps": self._maps_record(task),
             "record": copy.deepcopy(self.record),
         }
+
+    def _payload(self, task, optimizer, state: StageState, generators: dict[str, torch.Generator]) -> dict[str, Any]:
+        """The weights payload plus what --resume needs (last.pt only)."""
+        return {
+            **self._weights_payload(task, state),
+            "optimizer": optimizer.state_dict(),
+            "step_in_epoch": state.step_in_epoch,
+            "rng": {name: g.get_state() for name, g in generators.items()},
+        }
+
+    def _prune_epochs(self, stage: str, epoch: int) -> None:
+        """Delete the stage's per-epoch checkpoints older than the newest `run.keep_epochs`
+        (the one of `epoch` just written included)."""
+        if not self.dist.is_main:
+            return
+        keep_from = epoch - self.config.run.keep_epochs + 1
+        for path in (self.out / "checkpoints").glob(f"stage{stage}_epoch*.pt"):
+            number = path.stem.rpartition("_epoch")[2]
+            if number.isdigit() and int(number) < keep_from:
+                path.unlink()
 
     def _maps_record(self, task) -> dict[str, Any]:
         """What made each map the task reads (prism.train.map_record), read once per set of maps."""
@@ -257,8 +285,9 @@ class Trainer:
         if bad is not None:
             raise TrainingError(
                 f"stage {stage}, after step {step}: {bad} is no longer finite (lower the learning rate, "
-                f"now {self.config.optim.lr:g}, or check the data); stopped without writing it, so the last "
-                f"good checkpoint stays: {self._last_good}")
+                f"now {self.config.optim.lr:g}, or check the data); stopped without writing it, so "
+                + (f"the last good checkpoint stays: {self._last_good}" if self._last_good else
+                   "the run leaves no checkpoint (none was written before this step)"))
 
     def _write_config(self) -> None:
         if self.dist.is_main:
@@ -398,13 +427,10 @@ class Trainer:
             }
             self._initial_weights(task, stage, init)
             self._write_config()
-            if stage == stages_of(cfg)[0]:
-                # The networks before any step (weights only): evaluating it next to the trained
-                # run shows what training changed.
-                self._save({"config": cfg.to_dict(), "task": task.task_name, "stage": stage,
-                            "models": {n: m.state_dict() for n, m in task.models().items()},
-                            "step": 0, "epoch": 0, "maps": self._maps_record(task),
-                            "record": copy.deepcopy(self.record)}, "init.pt")
+            if cfg.run.save_init and stage == stages_of(cfg)[0]:
+                # The networks before any step: evaluating it next to the trained run shows what
+                # training changed (prism-demo does). Asked for only: it is as large as stage2.pt.
+                self._save(self._weights_payload(task, StageState(stage)), "init.pt")
         dataset = self._dataset(self.manifest, task)
         if len(dataset) == 0:
             raise InputError(self.manifest.path, "manifest has no samples")
@@ -517,7 +543,8 @@ class Trainer:
                 state.epoch += 1
                 state.step_in_epoch = 0
             result = self._validate(task, stage, state, val_plan)
-            names = [f"checkpoints/stage{stage}_epoch{state.epoch:03d}.pt", "last.pt"]
+            # Weights only under every name but last.pt (see the module docstring).
+            names = [f"checkpoints/stage{stage}_epoch{state.epoch:03d}.pt"] if cfg.run.keep_epochs else []
             entry = self.record["stages"][stage]
             if result is not None and result.value < state.best:
                 state.best, state.best_metric = result.value, result.metric
@@ -529,10 +556,18 @@ class Trainer:
                 entry.update(finished=True, epochs=state.epoch, steps=state.step, checkpoint=f"stage{stage}.pt")
                 if stage not in self.record["stages_run"]:
                     self.record["stages_run"].append(stage)
-            payload_now = self._payload(task, optimizer, state, generators)
-            self._save(payload_now, *names)
-        if self.dist.is_main:  # the state of the last save above: share its bytes
-            link_checkpoint(self.out / "last.pt", self.out / f"stage{stage}.pt")
+                names.append(f"stage{stage}.pt")
+            # The weights before last.pt: a kill between the two leaves last.pt one epoch behind,
+            # and --resume redoes that epoch and rewrites them (never a last.pt ahead of them).
+            if names:
+                self._save(self._weights_payload(task, state), *names)
+            self._save(self._payload(task, optimizer, state, generators), "last.pt")
+            if cfg.run.keep_epochs:
+                self._prune_epochs(stage, state.epoch)
+        if self.dist.is_main and not (self.out / f"stage{stage}.pt").is_file():
+            # Resumed from a last.pt of the stage's end and no stage<S>.pt: a run of a version
+            # that linked stage<S>.pt to last.pt after it, killed between the two.
+            self._save(self._weights_payload(task, state), f"stage{stage}.pt")
         return {"steps": state.step, "epochs": state.epoch, "losses": last_losses,
                 "checkpoint": str(self.out / f"stage{stage}.pt")}
 

@@ -51,6 +51,7 @@ def test_one_step_run_writes_config_metrics_and_the_stage_checkpoint(store, tmp_
     assert len(train) == 1 and train[0]["step"] == 1 and {"loss", "lr", "samples_per_s"} <= set(train[0])
     payload = load_checkpoint(out / "stage2.pt")
     assert payload["step"] == 1 and from_dict(payload["config"]) == config
+    assert not (out / "init.pt").exists()  # written only with --save-init
 
 
 def test_a_manifest_without_the_presets_map_fails_before_training(store, tmp_path: Path):
@@ -155,13 +156,29 @@ def test_overwrite_empties_the_old_run_before_training(store, tmp_path: Path):
     assert load_checkpoint(out / "last.pt")["step"] == 1
 
 
-def test_weights_blown_up_by_the_learning_rate_stop_with_one_line_and_exit_1(store, tmp_path: Path):
+@pytest.mark.parametrize("save_init, last_good, written", [
+    ((), "the run leaves no checkpoint (none was written before this step)", set()),
+    (("--save-init",), "the last good checkpoint stays: init.pt (stage 2, step 0)", {"init.pt"}),
+])
+def test_weights_blown_up_by_the_learning_rate_stop_with_one_line_and_exit_1(store, tmp_path: Path, save_init,
+                                                                             last_good, written):
     manifest = make_manifest(store, tmp_path / "m.json")
     out = tmp_path / "run"
     result = invoke("--manifest", manifest.path, "--preset", "dl", "--batch-size", 2, "--lr", 1e30, "--workers", 0,
-                    "--device", "cpu", "--out", out, "--no-tensorboard")
+                    "--device", "cpu", "--out", out, "--no-tensorboard", *save_init)
     assert result.exit_code == 1
-    line = assert_error_line(result, ("stage 2, after step 1:", "is no longer finite", "init.pt (stage 2, step 0)"))
+    line = assert_error_line(result, ("stage 2, after step 1:", "is no longer finite", last_good))
     assert "learning rate" in line
     assert not (out / "last.pt").exists() and not (out / "stage2.pt").exists()
-    assert {p.name for p in out.rglob("*.pt")} == {"init.pt"}
+    assert {p.name for p in out.rglob("*.pt")} == written
+
+
+def test_keep_epochs_and_save_init_are_in_help_and_a_negative_count_is_refused(store, tmp_path: Path):
+    # Wide enough that rich neither shortens the option names nor splits the phrases checked here.
+    help_text = runner.invoke(app, ["--help"], env={"COLUMNS": "200"}).stdout
+    assert "--keep-epochs" in help_text and "0 keeps none (2)" in help_text
+    assert "--save-init" in help_text and "init.pt" in help_text
+    manifest = make_manifest(store, tmp_path / "m.json")
+    result = invoke("--manifest", manifest.path, "--preset", "dl", "--keep-epochs", -1, "--out", tmp_path / "run")
+    assert_one_error_line(result, "command line", "run.keep_epochs must be >= 0 (0: no per-epoch checkpoints)")
+    assert not (tmp_path / "run").exists()

@@ -81,12 +81,13 @@ def test_stage3_changes_posenet_only_and_keeps_depthnet_batchnorm_statistics(man
 def straight_run(tmp_path_factory):
     """One uninterrupted dlpe run (flips on), 2 epochs of 2 steps: what resumed runs must reproduce.
 
-    Shared by the resume tests: each of them then trains only its own interrupted halves."""
+    Shared by the resume tests: each of them then trains only its own interrupted halves; the
+    checkpoint tests read its run folder."""
     root = tmp_path_factory.mktemp("straight")
     store = make_store(root / "one.zarr", n_clips=1, n_frames=6, size=64)
     manifest = make_manifest(store, root / "one.json")
     Trainer(_flipping(_config("dlpe", root / "run", epochs=2)), manifest).run()
-    return manifest, _losses(root / "run")
+    return manifest, _losses(root / "run"), root / "run"
 
 
 def _flipping(config):
@@ -95,7 +96,7 @@ def _flipping(config):
 
 
 def test_resume_continues_exactly_as_an_uninterrupted_run(straight_run, tmp_path: Path):
-    manifest, straight = straight_run
+    manifest, straight, _ = straight_run
     first = _flipping(_config("dlpe", tmp_path / "resumed", epochs=1))
     Trainer(first, manifest).run()
     Trainer(replace(first, optim=replace(first.optim, epochs=2)), manifest).run(resume=True)
@@ -106,7 +107,7 @@ def test_resume_continues_exactly_as_an_uninterrupted_run(straight_run, tmp_path
 
 def test_interrupt_saves_last_checkpoint_and_resume_finishes_identically(straight_run, tmp_path: Path):
     # 2 steps an epoch, interrupted after the first: the resumed half-epoch must match.
-    manifest, straight = straight_run
+    manifest, straight, _ = straight_run
     config = _flipping(_config("dlpe", tmp_path / "cut", epochs=1))
     trainer = Trainer(config, manifest)
 
@@ -270,3 +271,78 @@ def test_a_checkpoint_written_before_run_records_still_resumes(small_manifest, t
     record = load_checkpoint(tmp_path / "run" / "stage2.pt")["record"]
     assert record["stages"]["2"]["resumed_without_record"] and record["stages"]["2"]["steps"] == 4
     assert record["stages_run"] == ["2"]
+
+
+# --- what each checkpoint holds, and how many stay (issue 18, section 3) ------------------------
+
+RESUME_KEYS = {"optimizer", "rng", "step_in_epoch"}
+
+
+def test_only_last_pt_carries_the_resume_state_and_every_other_checkpoint_loads_in_prism_eval(straight_run):
+    from prism.train.predictor import CheckpointPredictor
+
+    _, _, run = straight_run  # dlpe, 2 epochs of 2 steps
+    last = load_checkpoint(run / "last.pt")
+    assert RESUME_KEYS <= set(last) and last["optimizer"]["state"]
+    others = sorted(p for p in run.rglob("*.pt") if p.name != "last.pt")
+    assert {str(p.relative_to(run)) for p in others} == {
+        "stage2.pt", "checkpoints/stage2_epoch001.pt", "checkpoints/stage2_epoch002.pt"}
+    for path in others:
+        payload = load_checkpoint(path)
+        assert not RESUME_KEYS & set(payload), path
+        assert {"config", "task", "stage", "models", "step", "maps", "record"} <= set(payload), path
+        predictor = CheckpointPredictor.from_checkpoint(path, device="cpu")
+        assert predictor.stage == "2" and predictor.maps_record == payload["maps"], path
+        assert predictor.maps_record  # dlpe reads lum and edge: recorded
+    epoch1 = load_checkpoint(run / "checkpoints" / "stage2_epoch001.pt")
+    assert epoch1["step"] == 2 and epoch1["epoch"] == 1
+    # The stage's end: stage2.pt and the epoch file are one write; last.pt holds the same weights.
+    assert (run / "stage2.pt").samefile(run / "checkpoints" / "stage2_epoch002.pt")
+    final = load_checkpoint(run / "stage2.pt")["models"]
+    assert all(torch.equal(final[net][k], last["models"][net][k]) for net in final for k in final[net])
+    assert load_checkpoint(run / "stage2.pt")["record"] == last["record"]
+
+
+def test_keep_epochs_deletes_exactly_the_older_epoch_checkpoints_of_each_stage(small_manifest, tmp_path: Path):
+    # Batch 4 of 4 triplets: one step an epoch; 3 epochs of stage 2, then 3 of stage 3.
+    config = _config("prism", tmp_path / "run", epochs=3)
+    config = replace(config, optim=replace(config.optim, batch_size=4), run=replace(config.run, keep_epochs=2))
+    Trainer(config, small_manifest).run()
+    kept = sorted(p.name for p in (tmp_path / "run" / "checkpoints").iterdir())
+    # Stage 3's deletions leave stage 2's newest two alone.
+    assert kept == ["stage2_epoch002.pt", "stage2_epoch003.pt", "stage3_epoch002.pt", "stage3_epoch003.pt"]
+    assert not (tmp_path / "run" / "init.pt").exists()  # run.save_init is off by default
+
+
+def test_keep_epochs_0_writes_no_epoch_checkpoint_and_resume_still_continues_the_curve(straight_run, tmp_path: Path):
+    manifest, straight, _ = straight_run
+    first = _flipping(_config("dlpe", tmp_path / "run", epochs=1))
+    first = replace(first, run=replace(first.run, keep_epochs=0))
+    Trainer(first, manifest).run()
+    Trainer(replace(first, optim=replace(first.optim, epochs=2)), manifest).run(resume=True)
+    assert not (tmp_path / "run" / "checkpoints").exists()
+    assert {p.name for p in (tmp_path / "run").glob("*.pt")} == {"last.pt", "stage2.pt"}
+    np.testing.assert_allclose([x[2] for x in straight], [x[2] for x in _losses(tmp_path / "run")], rtol=0, atol=1e-6)
+
+
+def test_save_init_writes_the_networks_before_the_first_step_weights_only(small_manifest, tmp_path: Path):
+    config = _config("baseline", tmp_path / "run", max_steps=1)
+    config = replace(config, run=replace(config.run, save_init=True))
+    Trainer(config, small_manifest).run()
+    init = load_checkpoint(tmp_path / "run" / "init.pt")
+    assert init["step"] == 0 and not RESUME_KEYS & set(init)
+    assert init["record"]["init"] == {"spec": "random", "files": {}}
+    trained = load_checkpoint(tmp_path / "run" / "stage2.pt")["models"]["depth"]
+    assert not all(torch.equal(init["models"]["depth"][k], trained[k]) for k in trained)
+
+
+def test_resume_of_a_finished_stage_whose_stage_checkpoint_is_missing_writes_it(small_manifest, tmp_path: Path):
+    # An older version linked stage2.pt to last.pt after the stage's last save: a kill between
+    # the two left last.pt at the stage's end and no stage2.pt.
+    config = _config("baseline", tmp_path / "run", epochs=1)
+    Trainer(config, small_manifest).run()
+    (tmp_path / "run" / "stage2.pt").unlink()
+    Trainer(config, small_manifest).run(resume=True)
+    payload = load_checkpoint(tmp_path / "run" / "stage2.pt")
+    assert payload["step"] == 2 and not RESUME_KEYS & set(payload)
+    assert payload["record"]["stages"]["2"]["finished"]

@@ -70,7 +70,8 @@ def pl_s3_from_monodepth2(manifest, tmp_path_factory):
     """`--preset pl+s3 --init monodepth2:FOLDER` (fake mono_640x192 files): one step a stage."""
     root = tmp_path_factory.mktemp("pl_s3")
     monodepth2_folder(root / "mono_640x192")
-    result = _train(manifest, root / "run", "--preset", "pl+s3", "--init", f"monodepth2:{root / 'mono_640x192'}")
+    result = _train(manifest, root / "run", "--preset", "pl+s3", "--init", f"monodepth2:{root / 'mono_640x192'}",
+                    "--save-init")  # init.pt too: every checkpoint's record is checked
     assert result.exit_code == 0, result.output
     return root, result
 

@@ -152,6 +152,12 @@ def train(
     tensorboard: Optional[bool] = typer.Option(None, "--tensorboard/--no-tensorboard",
                                                help="TensorBoard events in the run folder when installed (on)."),
     image_every: Optional[int] = typer.Option(None, help="Steps between TensorBoard depth images (200)."),
+    keep_epochs: Optional[int] = typer.Option(None, help="Per-epoch checkpoints (weights only) kept per stage, the "
+                                                         "newest; older ones are deleted; 0 keeps none (2). "
+                                                         "last.pt alone holds what --resume needs."),
+    save_init: Optional[bool] = typer.Option(None, "--save-init/--no-save-init",
+                                             help="Also write init.pt, the networks before the first step "
+                                                  "(off)."),
 ) -> None:
     """Train on MANIFEST with a preset; writes config.yaml, metrics.jsonl and checkpoints to the run folder."""
     _train(**locals())  # PrismCommand turns a PrismError into one `error:` line and exit code 2
@@ -159,7 +165,7 @@ def train(
 
 def _train(manifest, preset, config_file, stage, out, resume, overwrite, init, val_manifest, epochs, batch_size, lr, size,
            device, workers, seed, max_steps, edge_loss, supervised_weight, log_every, precision, compile, flip,
-           colour_jitter, tensorboard, image_every) -> None:
+           colour_jitter, tensorboard, image_every, keep_epochs, save_init) -> None:
     from prism.manifests.official import check_test_clips, record_of_test_clips, warning_for_test_clips
     from prism.manifests.schema import load_manifest
     from prism.train.init import random_init_warning
@@ -172,7 +178,7 @@ def _train(manifest, preset, config_file, stage, out, resume, overwrite, init, v
         "loss": {"edge_loss": edge_loss, "supervised_weight": supervised_weight},
         "run": {"stage": stage, "out": str(out) if out else f"runs/{preset}", "device": device, "seed": seed,
                 "log_every": log_every, "precision": precision, "compile": compile, "tensorboard": tensorboard,
-                "image_every": image_every},
+                "image_every": image_every, "keep_epochs": keep_epochs, "save_init": save_init},
         "model": {"init": init},
     }
     config = build_config(manifest, preset, config_file, options)
