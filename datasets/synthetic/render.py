@@ -195,13 +195,7 @@ def render_frame(scene: ColonScene, camera, pose_c2w, *, seed: int, field: str =
     geo = scene._frame_coords(px, py, pz, s)
     grad = scene._surface_gradient(s, geo)
     normal = grad / np.linalg.norm(grad, axis=-1, keepdims=True)
-    cos = np.clip(-np.einsum("ij,ij->i", normal, dh), 0.0, 1.0)
-    falloff = (options.light_mm / t) ** 2
-    shading = np.clip(cos * falloff, 0.0, 1.0)
-    albedo = scene.texture.albedo(s, phi)
-    wet = scene.texture.wetness(s, phi)
-    specular = np.clip(options.specular * wet * cos ** options.shininess * falloff, 0.0, 1.0)
-    linear = albedo * np.asarray(options.light_rgb) * shading[:, None] + specular[:, None]
+    shading, albedo, specular, linear = _light(scene, s, phi, normal, dh, t, options)
 
     # Full-image ground truth.
     depth = np.zeros(n_pix, dtype=np.float32)
@@ -244,6 +238,20 @@ def render_frame(scene: ColonScene, camera, pose_c2w, *, seed: int, field: str =
         albedo=alb_img.reshape(height, width, 3), specular=spec_img.reshape(shape),
         normals=nrm_img.reshape(height, width, 3), field=ok.astype(np.uint8),
     )
+
+
+def _light(scene: ColonScene, s, phi, normal, dirs, t, options: RenderOptions):
+    """The image formation at m wall points (module doc): s, phi (m,) tube coordinates (mm,
+    rad), normal (m, 3) unit, into the lumen, dirs (m, 3) unit rays from the camera, t (m,)
+    distances, mm. Returns shading (m,), albedo (m, 3), specular (m,), linear RGB (m, 3)."""
+    cos = np.clip(-np.einsum("ij,ij->i", normal, dirs), 0.0, 1.0)
+    falloff = (options.light_mm / t) ** 2
+    shading = np.clip(cos * falloff, 0.0, 1.0)
+    albedo = scene.texture.albedo(s, phi)
+    wet = scene.texture.wetness(s, phi)
+    specular = np.clip(options.specular * wet * cos ** options.shininess * falloff, 0.0, 1.0)
+    linear = albedo * np.asarray(options.light_rgb) * shading[:, None] + specular[:, None]
+    return shading, albedo, specular, linear
 
 
 def _hidden_from(scene: ColonScene, centre: np.ndarray, pts: np.ndarray, bundles) -> np.ndarray:
