@@ -26,6 +26,7 @@ import dataclasses
 import io
 import json
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -195,6 +196,18 @@ def load_run(path: str | Path) -> tuple[Path, dict]:
     return file.parent, doc
 
 
+def _run_folders_below(folder: Path) -> list[Path]:
+    """Folders below `folder` that hold a metrics.json, sorted; a run folder's own subfolders (its
+    thousands of depth pictures) are not searched."""
+    found = []
+    for current, subfolders, files in os.walk(folder):
+        if "metrics.json" in files and current != str(folder):
+            found.append(Path(current))
+            subfolders.clear()
+        subfolders.sort()
+    return sorted(found)
+
+
 def find_runs(paths: Sequence[str | Path]) -> list[Path]:
     """Run folders from the arguments: each a run folder or metrics.json, or a folder holding
     run folders at any depth (sorted by path), such as an evaluated sweep.
@@ -209,7 +222,7 @@ def find_runs(paths: Sequence[str | Path]) -> list[Path]:
         if path.is_file() or (path / "metrics.json").is_file() or not path.is_dir():
             found.append(path)  # load_run reads it or says what is missing
             continue
-        inside = sorted(f.parent for f in path.rglob("metrics.json") if f.is_file())
+        inside = _run_folders_below(path)
         if not inside:
             raise InputError(path, "has no metrics.json, nor any folder below it (is it a `prism-eval run` output "
                                    "folder, or a folder of them? a training run or sweep is evaluated first, with "

@@ -329,3 +329,10 @@ def test_a_metric_missing_in_some_seeds_is_averaged_over_the_others_and_noted(tm
     values = [overall(tmp_path / "eval" / f"s{s}", "ATE") for s in (0, 1)]
     assert table.rows[0].mean[c] == pytest.approx(np.mean(values)) and table.rows[0].counts[c] == 2
     assert "dlpe+s3: ATE was measured in 2 of its 3 runs; its mean is over those" in table.notes
+
+
+def test_a_folder_of_runs_is_searched_at_any_depth_but_not_inside_a_run(tmp_path):
+    write_eval(tmp_path / "evals" / "a" / "deep", 0.1, 0, {"kind": "other"})
+    write_eval(tmp_path / "evals" / "b", 0.2, 0, {"kind": "other"})
+    write_eval(tmp_path / "evals" / "b" / "depth" / "copy", 0.3, 0, {"kind": "other"})  # inside run b: not a run
+    assert cmp.find_runs([tmp_path / "evals"]) == [tmp_path / "evals" / "a" / "deep", tmp_path / "evals" / "b"]
