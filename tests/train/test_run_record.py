@@ -209,6 +209,10 @@ def test_each_stage_keeps_its_own_best_checkpoint(validated_prism):
     best2, best3 = load_checkpoint(out / "best-stage2.pt"), load_checkpoint(out / "best-stage3.pt")
     assert (best2["stage"], best2["step"], best2["best"]) == ("2", 2, 1.0)  # not replaced by stage 3's
     assert (best3["stage"], best3["step"], best3["best"]) == ("3", 4, 3.0)
+    # Weights only (last.pt alone holds the optimiser), sharing the bytes of their moment's files.
+    assert "optimizer" not in best2 and "optimizer" not in best3
+    assert (out / "best-stage2.pt").samefile(out / "checkpoints" / "stage2_epoch001.pt")
+    assert (out / "best-stage3.pt").samefile(out / "stage3.pt")
     assert _record(out)["from_the_caller"] == [1, 2]  # what the CLI adds (official test clips) is kept
     assert _record(out)["stages"]["2"]["best"] == {"checkpoint": "best-stage2.pt", "metric": "val_loss", "value": 1.0,
                                                    "epoch": 1, "step": 2}
