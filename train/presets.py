@@ -35,6 +35,9 @@ _INPUTS = {
     "dlpl": (("lum",), ("lum",)),
 }
 
+#: The nine input configurations, in the paper's Table 3 order.
+CONFIGURATIONS = tuple(_INPUTS)
+
 #: The suffix of a configuration followed by stage 3.
 WITH_STAGE3 = "+s3"
 

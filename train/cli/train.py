@@ -7,6 +7,7 @@
     prism-train --manifest segcol_frames.json --preset edgenet
     prism-train --manifest m.json --out runs/prism --resume
     torchrun --nproc_per_node 4 -m prism.train.cli.train --manifest m.json   # DDP
+    prism-train sweep --manifest m.json --seeds 0,1,2   # the paper's Table 3 set (prism.train.cli.sweep)
 
 The config is built in this order, each step overriding the one before: defaults, the preset,
 `--config CFG.yaml`, then the options given here.
@@ -159,7 +160,10 @@ def train(
                                              help="Also write init.pt, the networks before the first step "
                                                   "(off)."),
 ) -> None:
-    """Train on MANIFEST with a preset; writes config.yaml, metrics.jsonl and checkpoints to the run folder."""
+    """Train on MANIFEST with a preset; writes config.yaml, metrics.jsonl and checkpoints to the run folder.
+
+    Many presets x seeds in one command: `prism-train sweep --help`.
+    """
     _train(**locals())  # PrismCommand turns a PrismError into one `error:` line and exit code 2
 
 
@@ -238,7 +242,18 @@ def _train(manifest, preset, config_file, stage, out, resume, overwrite, init, v
 
 
 def main() -> None:
-    """Entry point of the `prism-train` console script."""
+    """Entry point of the `prism-train` console script; `prism-train sweep ...` is prism.train.cli.sweep.
+
+    Dispatched by the first argument rather than as a typer sub-command: `prism-train --manifest
+    m.json` (no command name) must keep working.
+    """
+    import sys
+
+    if sys.argv[1:2] == ["sweep"]:
+        from prism.train.cli.sweep import main as sweep_main
+
+        sweep_main(sys.argv[2:])
+        return
     app(prog_name="prism-train")
 
 
