@@ -1,6 +1,14 @@
 """Frames per second of the synthetic writers: render only, and render + write, per layout.
 
     python bench/synth.py [--size 320x256] [--frames 30] [--clips 1] [--seed 0] [--out DIR] [--workers N]
+                          [--compare 8] [--compare-size 360x288] [--layouts ...]
+
+First, the two renderers side by side (`--compare N` frames, 0 to skip): CPU-seconds per frame
+of the reference (render.py) and of the fast renderer (fast.py) on the same C3VD-like clip
+(C3VD's camera at `--compare-size`, octagon field, 0.5 mm a frame, occlusion on), frame by
+frame in turn so that both see the same load, and their ratio. The fast renderer's per-camera
+tables (built once per camera and field, then cached) are timed apart; one warm-up frame of
+each is not counted. `--layouts` with no names skips the per-layout table.
 
 The baseline renders the same clips without writing anything, so the ratio of the two rates
 is what putting frames on disk (PNG/TIFF, video encoding, polyline tracing) costs. The
@@ -18,7 +26,32 @@ import tempfile
 import time
 from pathlib import Path
 
+from prism.datasets.synthetic import frame_seed, make_path, make_scene, render_frame, required_length_mm
+from prism.datasets.synthetic.fast import _lens, render_frame_fast
 from prism.datasets.synthetic.writers import LAYOUTS, parse_size, plan_clips, render_clip, write_dataset
+from prism.datasets.synthetic.writers.c3vd import camera as c3vd_camera
+
+
+def compare_renderers(frames: int, size: tuple[int, int], seed: int) -> dict:
+    """CPU-seconds per frame of both renderers on one C3VD-like clip (see module doc).
+
+    Returns {"reference": s, "fast": s, "ratio": reference / fast, "tables": s, "frames": n}.
+    """
+    cam = c3vd_camera(size)
+    scene = make_scene(seed, length_mm=max(600.0, required_length_mm(frames + 2, 0.5)))
+    path = make_path(scene, frames + 2, 0.5, seed)
+    start = time.process_time()
+    _lens(cam, "octagon")
+    tables = time.process_time() - start
+    spent = {"reference": 0.0, "fast": 0.0}
+    for i in range(frames + 1):
+        for name, render in (("reference", render_frame), ("fast", render_frame_fast)):
+            start = time.process_time()
+            render(scene, cam, path.poses[i], seed=frame_seed(seed, i), field="octagon", next_pose=path.poses[i + 1])
+            if i:  # frame 0 warms both up
+                spent[name] += time.process_time() - start
+    ref, fast = spent["reference"] / frames, spent["fast"] / frames
+    return {"reference": ref, "fast": fast, "ratio": ref / fast, "tables": tables, "frames": frames}
 
 
 def _render_only(layout: str, clips: int, frames: int, size: tuple[int, int], seed: int):
@@ -47,8 +80,20 @@ def main() -> None:
     parser.add_argument("--layouts", nargs="*", default=list(LAYOUTS), choices=LAYOUTS)
     parser.add_argument("--workers", type=int, default=os.cpu_count() or 1,
                         help="processes for the pooled run (default: one per core)")
+    parser.add_argument("--compare", type=int, default=8,
+                        help="frames for the reference-vs-fast renderer comparison (default 8; 0 skips it)")
+    parser.add_argument("--compare-size", default="360x288", help="frame size of that comparison (default 360x288)")
     args = parser.parse_args()
     size = parse_size(args.size)
+    if args.compare > 0:
+        w, h = parse_size(args.compare_size)
+        res = compare_renderers(args.compare, (w, h), args.seed)
+        print(f"renderers at {w}x{h} (C3VD camera, octagon field, 0.5 mm/frame, occlusion), CPU s/frame over "
+              f"{res['frames']} frames after one warm-up:")
+        print(f"  reference {res['reference']:.3f}   fast {res['fast']:.3f}   ratio {res['ratio']:.1f}"
+              f"   (fast's per-camera tables, once: {res['tables']:.3f} s)")
+    if not args.layouts:
+        return
     out = args.out or Path(tempfile.mkdtemp(prefix="prism-bench-synth-"))
     n = args.clips * args.frames
     print(f"{args.clips} clip(s) x {args.frames} frames at {size[0]}x{size[1]}, seed {args.seed}")

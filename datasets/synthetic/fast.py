@@ -73,10 +73,11 @@ _NEWTON_ITERS = 4
 _BRACKET_MM = 3.0  # how far from the seed a grazing ray's crossing is looked for
 _BRACKET_STEP_MM = 0.2
 _LUT_CELLS = 512
-_EXACT_NORMAL_DEG = 2.0  # vertex normals spreading more than this: exact normal at the pixel
+_EXACT_NORMAL_DEG = 4.0  # vertex normals spreading more than this: exact normal at the pixel
 _OCC_BEFORE_MM = 1.0  # window around the nearest wall seen, for points by an occluder's outline
 _OCC_AFTER_MM = 3.0
 _OCC_STEP_MM = 0.1
+_OCC_SCALE = 1.0  # resolution of the occlusion raster, relative to the image
 _PROBE_COLS = 64
 _BAND_ROWS = 16
 
@@ -110,8 +111,8 @@ class _Lens:
         q = sx * sx + sy * sy
         dirs = np.stack([2 * sx, 2 * sy, 1 - q], axis=-1) / (1 + q)[..., None]
         uv = camera.project(dirs.reshape(-1, 3)).reshape(n + 1, n + 1, 2)
-        # (u, v) side by side: one gather fetches both.
-        self.lut = np.ascontiguousarray(uv.reshape(-1, 2))
+        self.lut_u = np.ascontiguousarray(uv[..., 0]).ravel()
+        self.lut_v = np.ascontiguousarray(uv[..., 1]).ravel()
         self.lut_scale = n / (2 * self.sig_max)
         self.width, self.height = width, height
         # The field's pixels (flat indices) and their rays as three columns, for every frame.
@@ -121,27 +122,29 @@ class _Lens:
     def project(self, p: np.ndarray):
         """(m, 3) camera-frame points (any unit) -> u, v (m,) pixels; NaN outside the table
         or the camera's valid field. Bilinear in the table (error ~1e-3 px)."""
-        norm = np.sqrt(np.einsum("ij,ij->i", p, p))
-        den = norm + p[:, 2]
+        x, y, z = p[:, 0], p[:, 1], p[:, 2]
         with np.errstate(divide="ignore", invalid="ignore"):
-            gx = (p[:, 0] / den + self.sig_max) * self.lut_scale
-            gy = (p[:, 1] / den + self.sig_max) * self.lut_scale
+            inv = self.lut_scale / (np.sqrt(x * x + y * y + z * z) + z)
+            gx = x * inv + self.sig_max * self.lut_scale
+            gy = y * inv + self.sig_max * self.lut_scale
         n = _LUT_CELLS
         inside = (gx >= 0) & (gx < n) & (gy >= 0) & (gy < n)
-        gx = np.where(inside, gx, 0.0)
-        gy = np.where(inside, gy, 0.0)
+        np.clip(np.nan_to_num(gx, copy=False), 0.0, n - 1e-9, out=gx)
+        np.clip(np.nan_to_num(gy, copy=False), 0.0, n - 1e-9, out=gy)
         ix = gx.astype(np.intp)
         iy = gy.astype(np.intp)
         fx = gx - ix
         fy = gy - iy
         k = iy * (n + 1) + ix
-        fx, fy = fx[:, None], fy[:, None]
-        lut = self.lut
-        a, b, c, d = lut[k], lut[k + 1], lut[k + n + 1], lut[k + n + 2]
-        top = a + fx * (b - a)
-        val = top + fy * (c + fx * (d - c) - top)
-        val[~inside] = np.nan
-        return val[:, 0], val[:, 1]
+        out = []
+        for lut in (self.lut_u, self.lut_v):
+            a, b = lut.take(k), lut.take(k + 1)
+            c, d = lut.take(k + (n + 1)), lut.take(k + (n + 2))
+            top = a + fx * (b - a)
+            val = top + fy * (c + fx * (d - c) - top)
+            val[~inside] = np.nan
+            out.append(val)
+        return out[0], out[1]
 
 
 @functools.lru_cache(maxsize=8)
@@ -739,22 +742,31 @@ def _hidden_from(scene, lens: _Lens, verts, grads, tris, is_cap, centre, rot, pt
     A point is hidden when the segment from `centre` meets the wall before `reach`, the
     point's distance less max(0.3 mm, 1% of it) (the reference's margin, render._hidden_from).
     The mesh (without its cap) is rasterised from `centre`, through the current camera's
-    orientation and lens, on a grid a quarter image wider on each side. A point is looked at
+    orientation and lens, on a grid of `_OCC_SCALE` times the image's resolution and a quarter
+    image wider on each side. A point is looked at
     when the distance seen there (bilinear over the four surrounding pixel centres) is below
     `reach`, or when those four distances jump (an outline) and one is below it; then f is
     sampled along the segment every `_OCC_STEP_MM` around the nearest wall seen, and a sample
     beyond the wall hides the point (the mesh only says where to look).
     """
-    mx, my = lens.width // 4, lens.height // 4
+    # The grid: the image's pixels scaled by _OCC_SCALE (it only says where to look), plus
+    # a margin of a quarter image each side.
+    k = _OCC_SCALE
+    gw, gh = int(math.ceil(lens.width * k)), int(math.ceil(lens.height * k))
+    mx, my = gw // 4, gh // 4
+
+    def grid(a, b):
+        return (a + 0.5) * k - 0.5 + mx, (b + 0.5) * k - 0.5 + my
+
     cam_v = (verts - centre) @ rot
-    u, v = lens.project(cam_v)
+    u, v = grid(*lens.project(cam_v))
     front = np.einsum("ij,ij->i", grads, verts - centre) < 0
     vec = pts - centre
     cam_p = vec @ rot
-    pu, pv = lens.project(cam_p)
+    pu, pv = grid(*lens.project(cam_p))
     dist = np.sqrt(np.einsum("ij,ij->i", vec, vec))
-    *_, (near, far, mid) = _raster(u + mx, v + my, np.sqrt(np.einsum("ij,ij->i", cam_v, cam_v)), tris[~is_cap],
-                              lens.width + 2 * mx, lens.height + 2 * my, front=front, query=(pu + mx, pv + my))
+    *_, (near, far, mid) = _raster(u, v, np.sqrt(np.einsum("ij,ij->i", cam_v, cam_v)), tris[~is_cap],
+                                   gw + 2 * mx, gh + 2 * my, front=front, query=(pu, pv))
     reach = dist - np.maximum(0.3, 0.01 * dist)
     hidden = np.zeros(dist.size, dtype=bool)
     # Worth a look: a wall nearer than reach at the point's projection, or by an outline (the
