@@ -51,14 +51,14 @@ def setup(tmp_path_factory):
                      optim=replace(config.optim, batch_size=2, epochs=1, max_steps=1),
                      run=replace(config.run, out=str(root / "train"), device="cpu", log_every=1, seed=1)).validate()
     Trainer(config, train).run()
-    # The real checkpoint for `run`; the other tests load a copy without the optimiser state (3x
-    # smaller, so faster to load), which is all evaluation reads.
+    # The real checkpoint for `run`; the other tests load a copy of it (stage checkpoints are
+    # weights-only, all evaluation reads), which they may rewrite.
     payload = load_checkpoint(root / "train" / "stage2.pt")
-    payload.pop("optimizer")
+    assert "optimizer" not in payload
     save_checkpoint(payload, root / "weights.pt")
     yield {"root": root, "store": store, "manifest": root / "test.json", "trained": root / "train" / "stage2.pt",
            "checkpoint": root / "weights.pt"}
-    # Checkpoints with Adam state are ~300 MB each: do not leave them in pytest's kept temp folders.
+    # last.pt holds Adam's state (~300 MB): do not leave it in pytest's kept temp folders.
     shutil.rmtree(root / "train", ignore_errors=True)
     (root / "weights.pt").unlink(missing_ok=True)
 
