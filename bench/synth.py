@@ -1,7 +1,7 @@
 """Frames per second of the synthetic writers: render only, and render + write, per layout.
 
-    python bench/synth.py [--size 320x256] [--frames 30] [--clips 1] [--seed 0] [--out DIR] [--workers N]
-                          [--compare 8] [--compare-size 360x288] [--layouts ...]
+    python bench/synth.py [--size 320x256] [--frames 30] [--clips 1] [--seed 0] [--out DIR]
+                          [--workers N] [--compare 8] [--compare-size 360x288] [--layouts ...]
 
 First, the two renderers side by side (`--compare N` frames, 0 to skip): CPU-seconds per frame
 of the reference (render.py) and of the fast renderer (fast.py) on the same C3VD-like clip

@@ -1,40 +1,56 @@
 """A faster renderer of the procedural colon: the same image formation and ground truth as
-`render.render_frame`, found by rasterising the wall's parametric form and refining every
-pixel on the exact surface.
+`render.render_frame` (the reference, which stays the default everywhere), found by
+rasterising the wall's parametric form and refining every pixel on the exact surface.
 
 The wall is a parametric surface: the point of tube coordinates (s, phi) is
 
     P(s, phi) = c(s) + r(s, phi) (cos phi N(s) + sin phi B(s))           (scene.py, mm)
 
-so instead of marching every ray (render.py / trace.py), a frame is made in four steps:
+so instead of marching every ray from the camera (render.py / trace.py), a frame is made in
+four steps:
 
-1. Dice. Rows of constant s from 45 mm behind the camera to 150 mm ahead, spaced so that a
-   row step is at most `_STEP_PX` pixels at the row's distance (and finer on fold crests, so
-   the chord of a fold's profile stays within a quarter pixel of it), times columns of
-   constant phi, a power of two per band of rows chosen the same way. Bands overlap by one
-   row so the mesh has no cracks. Vertices, their distances and their exact gradient of f
-   (analytic derivatives of r) are evaluated on the (rows x columns) grid by broadcasting,
-   which is cheap: every s-dependent factor is one value per row.
-2. Rasterise. Vertices are projected through the camera model (a lookup table over the
-   stereographic chart of directions, built once per camera, `_Lens`), each triangle is
-   tested against the pixel centres in its box and the nearest one (distance interpolated
-   over the triangle) wins the pixel. The far end of the mesh is closed by a cap: a pixel
-   that sees the cap sees no wall nearer than the mesh ends (beyond `max_depth_mm`).
-3. Refine. From the winner triangle's plane, Newton's method along the pixel's own ray on
-   the scene's f (`ColonScene` internals, the function the reference tracer finds the zeros
-   of) gives t to ~1e-5 mm: depth, tube coordinates and fold coordinates are exact, the
-   normal is the gradient interpolated from the vertices. Rays the mesh cannot settle (no
-   triangle, a cap nearer than the depth cap, a Newton step that leaves the triangle's
-   neighbourhood) are traced by the reference tracer instead.
-4. Occlusion. The same mesh is rasterised again from the next camera centre, at the exact
-   positions where the frame's wall points project (not at pixel centres), and a point is
-   hidden when the wall seen in its direction is nearer than the point by more than the
-   reference's margin (max(0.3 mm, 1% of the distance)).
+1. Dice (`_plan`, `_mesh`). A probe of the wall (1 mm x 64 angles) says how fast the
+   direction to the wall turns with s and phi and what the lens can see. Rows of constant
+   s run from 45 mm behind the camera to 150 mm ahead, spaced so that a row step turns the
+   view by at most `_STEP_PX` pixels and, on folds, so that the chord of the fold's profile
+   stays within `_SAG_PX` of it; bands of `_BAND_ROWS` rows get columns of phi spaced the same
+   way over the arc they can see. Bands overlap by a row, so the mesh has no cracks.
+   Vertices and their exact gradient of f (analytic derivatives of r) are evaluated on each
+   band's (rows x columns) grid by broadcasting: every s-dependent factor is one value per
+   row. The far end is closed by a cap (a pixel that sees it sees no wall before the mesh
+   ends).
+2. Rasterise (`_raster`). Vertices go through the camera model by a lookup table over the
+   stereographic chart of directions (`_Lens`, built once per camera and field); triangles
+   facing away from the camera are dropped (from inside the lumen the first wall a ray meets
+   faces it), each remaining one is scanned row by row over the pixel centres it covers, and
+   the nearest wins the pixel (one integer minimum per pixel).
+3. Refine (`_newton`, `_bracket`, `_trace_from`). From the winner's interpolated distance,
+   Newton's method along the pixel's own ray on the scene's f (the function the reference
+   tracer finds the zeros of, `trace._evaluate`) gives t to ~1e-3 mm or better; rays that
+   graze the wall are bracketed near the seed and refined by the reference's regula falsi;
+   rays the mesh cannot settle (no triangle, a near cap, no crossing near the seed) are
+   marched by the reference's per-ray march from where the mesh says they are still in the
+   lumen. Depth, tube and fold coordinates are those of the exact hit. The normal is
+   interpolated from the vertices where their normals agree within `_EXACT_NORMAL_DEG`, and
+   the exact gradient (the reference's) elsewhere.
+4. Occlusion (`_hidden_from`). The mesh is rasterised again from the next camera centre;
+   where it shows a wall nearer than a point (or an outline next to it), f is sampled along
+   the segment from that centre to the point, and a sample beyond the wall hides the point
+   (the reference's margin: the segment stops max(0.3 mm, 1%) short of the point).
 
-Shading, texture, fold edges and encoding (vignetting, gamma, sensor noise) are the
-reference's own functions on the refined hits, so a clean render differs from the
-reference's only where the two disagree on the hit (fold contours, within a pixel) and by
-the interpolated normal. Deterministic: the same arguments give byte-identical arrays.
+Lighting (`render._light`), fold edges (`edges.fold_edge_map`) and encoding (vignetting,
+gamma, sensor noise: `render._encode`) are the reference's own functions on the refined hits.
+Deterministic: the same arguments give byte-identical arrays; a frame rendered alone equals
+the same frame of a sequence.
+
+How it compares (tests/datasets/test_synthetic_fast.py; bench/RESULTS.md "synth renderers"):
+clean renders agree with the reference to 44-62 dB PSNR, depth to < 1e-3 mm (median) and
+within 0.1 mm off contours, fold edges within a pixel; both differ on a few contour pixels
+where a ray grazes a fold's crest, and the fast occlusion also marks points whose segment
+dips < 0.1 mm into a crest, which the reference's march steps past. It is 2-3.5x faster than
+the reference at 360x288 on the shared 2-core VM, not the 30x issue 17 asks for: most of the
+time is now in per-pixel numpy passes (the refinement's evaluations of f, texture, the
+occlusion raster and its projections), each a few ms at ~100k pixels.
 """
 
 from __future__ import annotations
@@ -509,7 +525,7 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
     verts, grads, svals, tris, is_cap = _mesh(scene, *_plan(scene, lens, origin, rot, s_cam, also))
     cam_v = (verts - origin) @ rot
     u, v = lens.project(cam_v)
-    front = (np.einsum("ij,ij->i", grads, verts - origin) < 0) | is_cap_vertex(tris, is_cap, len(verts))
+    front = (np.einsum("ij,ij->i", grads, verts - origin) < 0) | _cap_centres(tris, is_cap, len(verts))
     win, l1, l2, t_seed, _ = _raster(u, v, np.sqrt(np.einsum("ij,ij->i", cam_v, cam_v)), tris, width, height,
                                      front=front)
 
@@ -633,13 +649,16 @@ def _newton(scene, origin, d_world, t, s, grad, active):
     fast_ok = np.where(facing > 0.34, _NEWTON_FAST_MM, _NEWTON_TOL_MM)
     idx = np.nonzero(active & (slope < -1e-3))[0]
     o = origin
-    for _ in range(_NEWTON_ITERS):
+    for it in range(_NEWTON_ITERS):
         if not idx.size:
             break
         d = d_world[idx]
-        s_new, geo, f = _evaluate(scene, o, np.ascontiguousarray(d[:, 0]), np.ascontiguousarray(d[:, 1]),
-                                  np.ascontiguousarray(d[:, 2]), t[idx], s[idx], 1)
-        step = f / slope[idx]
+        # The first pass (every ray) runs in float32, which is twice as fast: f is then good
+        # to ~1e-4 mm (coordinates of up to 1.5 m), the later passes are float64.
+        dt = np.float32 if it == 0 else np.float64
+        s_new, geo, f = _evaluate(scene, o.astype(dt), *(np.ascontiguousarray(d[:, k], dtype=dt) for k in range(3)),
+                                  t[idx].astype(dt), s[idx].astype(dt), 1)
+        step = f.astype(np.float64) / slope[idx]
         t_new = t[idx] - step
         s[idx] = s_new
         done = np.abs(step) < fast_ok[idx]
@@ -728,7 +747,7 @@ def _exact_normal(scene, origin, d, t, s) -> np.ndarray:
     return g / np.linalg.norm(g, axis=-1, keepdims=True)
 
 
-def is_cap_vertex(tris, is_cap, n_verts: int) -> np.ndarray:
+def _cap_centres(tris, is_cap, n_verts: int) -> np.ndarray:
     """(n_verts,) bool: the vertex is a cap's centre (it has no wall gradient)."""
     out = np.zeros(n_verts, dtype=bool)
     out[tris[is_cap, 0]] = True

@@ -214,7 +214,6 @@ def test_clean_images_are_photometrically_consistent_across_frames(sequences, na
     cam, frames = sequences[name]
     a, b = frames[0], frames[1]
     _, ub, vb, src = _reproject(a, b, cam)
-    d = b.depth.astype(np.float64)
     jumps = depth_jumps(b.depth, b.valid)
     u0, v0 = np.floor(ub).astype(int), np.floor(vb).astype(int)
     keep = ~(jumps[v0, u0] | jumps[v0, u0 + 1] | jumps[v0 + 1, u0] | jumps[v0 + 1, u0 + 1])
@@ -231,7 +230,6 @@ def test_clean_images_are_photometrically_consistent_across_frames(sequences, na
     err = np.abs(predicted - seen)
     assert np.median(err) < 1.0
     assert np.percentile(err, 90) < 4.0
-    del d
 
 
 # ---------------------------------------------------------------- contract
