@@ -8,6 +8,8 @@
                              sweep.yaml's order
     SWEEP/sweep.sbatch       with --plan-only: a SLURM array script; task i runs line i+1 of
                              commands.txt through `torchrun` (several GPUs per run with GPUS=N)
+    SWEEP/.lock              held (flock) by a running sweep and the run it started: a second
+                             sweep in the same folder is refused while either lives
 
 The set. An entry is a preset name (prism.train.presets) or `<configuration>+joint`: that input
 configuration trained in stage 2 with the joint edge loss (`--edge-loss joint`: both networks
@@ -31,15 +33,18 @@ stops, and the same command continues it. sweep.sbatch asks the same question pe
 
 from __future__ import annotations
 
+import fcntl
 import os
 import shlex
 import signal
+import socket
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import yaml
 
@@ -54,6 +59,9 @@ TABLE3 = (*CONFIGURATIONS, *("prism" if c == "dlpe" else f"{c}{WITH_STAGE3}" for
           f"dlpe{JOINT}")
 
 SCHEMA = "prism-sweep/1"
+
+#: The file a running sweep holds locked (flock) in its folder; its runs hold it too.
+LOCK = ".lock"
 
 #: What each run state makes the sweep do; "finished" is skipped, "foreign" is not touched.
 STATE_FLAGS = {"new": (), "resumable": ("--resume",), "started": ("--overwrite",)}
@@ -162,14 +170,14 @@ def record_sweep(out: Path, runs: Sequence[SweepRun], command: str, shared: dict
     it may name other entries or seeds, whose runs are added (the recorded runs keep their place,
     so the array indices of a sweep.sbatch written before stay right).
 
+    Called inside `sweep_lock(out)`, which makes sure `out` is a folder.
+
     Raises:
-        InputError: `out` is not a folder, holds files but no sweep.yaml, or its sweep.yaml
-            records other shared settings or the same run with other arguments.
+        InputError: `out` holds files but no sweep.yaml, or its sweep.yaml records other shared
+            settings or the same run with other arguments.
     """
     out = Path(out)
     path = out / "sweep.yaml"
-    if out.exists() and not out.is_dir():
-        raise InputError(out, "exists and is not a folder; expected a sweep folder (--out)")
     recorded: dict[str, Any] = {}
     if path.is_file():
         recorded = _load_record(path)
@@ -179,7 +187,7 @@ def record_sweep(out: Path, runs: Sequence[SweepRun], command: str, shared: dict
                                for v in (recorded.get(key), value))
                 raise InputError(path, f"records another sweep ({key} {there} there, {here} in this command); rerun "
                                        "with the same manifest and options to continue it, or choose another --out")
-    elif out.is_dir() and any(out.iterdir()):
+    elif out.is_dir() and any(p.name != LOCK for p in out.iterdir()):
         raise InputError(out, "holds files but no sweep.yaml; expected an empty folder or a sweep folder (--out)")
     known = {name: SweepRun(name, **{k: v for k, v in entry.items() if k != "args"}, args=tuple(entry["args"]))
              for name, entry in (recorded.get("runs") or {}).items()}
@@ -193,6 +201,34 @@ def record_sweep(out: Path, runs: Sequence[SweepRun], command: str, shared: dict
     out.mkdir(parents=True, exist_ok=True)
     _write_atomic(path, yaml.safe_dump(data, sort_keys=False))
     return every
+
+
+@contextmanager
+def sweep_lock(out: Path) -> Iterator[int]:
+    """Hold SWEEP/.lock for the block (creating the folder); yields its descriptor, which
+    `run_sweep` passes to every run, so that the lock outlives a sweep killed mid-run while its
+    run still trains.
+
+    Raises:
+        InputError: `out` is a file, or another sweep (or a run it started) holds the lock.
+    """
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(out, "exists and is not a folder; expected a sweep folder (--out)")
+    out.mkdir(parents=True, exist_ok=True)
+    fd = os.open(out / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 200).decode(errors="replace").strip() or "a process"
+            raise InputError(out, f"another prism-train sweep is running in this folder (started by {holder}; a "
+                                  "run it started may still be training); wait for it to end or stop it") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"pid {os.getpid()} on {socket.gethostname()}".encode())
+        yield fd
+    finally:
+        os.close(fd)
 
 
 def _load_record(path: Path) -> dict[str, Any]:
@@ -265,10 +301,10 @@ class SweepSummary:
 
 
 def run_sweep(runs: Sequence[SweepRun], out: Path, say: Callable[[str, bool], None],
-              program: Sequence[str] = TRAIN_PROGRAM) -> SweepSummary:
+              program: Sequence[str] = TRAIN_PROGRAM, lock: int | None = None) -> SweepSummary:
     """Run `runs` one after another, each in its own process (`program` then the run's arguments),
-    logging to `out`/logs/<run>.log; `say(line, is_error)` reports each step. See the module
-    docstring."""
+    logging to `out`/logs/<run>.log; `say(line, is_error)` reports each step. `lock` (from
+    `sweep_lock`) is inherited by every run. See the module docstring."""
     logs = Path(out) / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     summary = SweepSummary()
@@ -287,7 +323,7 @@ def run_sweep(runs: Sequence[SweepRun], out: Path, say: Callable[[str, bool], No
             continue
         say(f"{head}: {STATE_WORDS[state]} (log: {log})", False)
         start = time.monotonic()
-        code, interrupted, message = _run_one([*program, *run.args, *STATE_FLAGS[state]], log)
+        code, interrupted, message = _run_one([*program, *run.args, *STATE_FLAGS[state]], log, lock)
         seconds = time.monotonic() - start
         if interrupted or code == INTERRUPTED:
             summary.interrupted = run.name
@@ -303,7 +339,7 @@ def run_sweep(runs: Sequence[SweepRun], out: Path, say: Callable[[str, bool], No
     return summary
 
 
-def _run_one(argv: Sequence[str], log: Path) -> tuple[int, bool, str]:
+def _run_one(argv: Sequence[str], log: Path, lock: int | None = None) -> tuple[int, bool, str]:
     """Run `argv` as a child process appending to `log`; returns its exit code, whether a signal
     stopped it, and the last `error:` line it printed (else its last line)."""
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -316,7 +352,7 @@ def _run_one(argv: Sequence[str], log: Path) -> tuple[int, bool, str]:
         # A session of its own: a terminal's Ctrl-C reaches the sweep alone, which passes it on
         # exactly once (twice would abort the run before it saved last.pt).
         child = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=handle, stderr=subprocess.STDOUT, env=env,
-                                 start_new_session=True)
+                                 start_new_session=True, pass_fds=() if lock is None else (lock,))
         stopped: list[int] = []
 
         def pass_on(signum: int, frame: Any) -> None:  # noqa: ARG001

@@ -91,10 +91,16 @@ def test_the_default_set_is_table3_with_prism_for_dlpe_s3_and_the_joint_edge_los
 
 
 def test_the_joint_entry_trains_stage_2_with_the_joint_edge_loss(data, tmp_path: Path):
-    result = invoke("--manifest", data["full"], "--presets", "dlpe+joint", "--out", tmp_path / "s", "--plan-only")
+    out = tmp_path / "s"
+    result = invoke("--manifest", data["full"], "--val-manifest", data["full"], "--presets", "dlpe+joint", "--out",
+                    out, "--plan-only", "--gpus", "2")
     assert result.exit_code == 0, result.output
-    (line,) = (tmp_path / "s" / "commands.txt").read_text().splitlines()
-    assert "--preset dlpe" in line and line.endswith("--edge-loss joint")
+    (line,) = (out / "commands.txt").read_text().splitlines()
+    assert line == (f"prism-train --manifest {data['full']} --val-manifest {data['full']} --preset dlpe --seed 0 "
+                    f"--out {out / 'dlpe+joint_seed0'} --edge-loss joint")
+    assert yaml.safe_load((out / "sweep.yaml").read_text())["val_manifest"] == str(data["full"])
+    script = (out / "sweep.sbatch").read_text()
+    assert "#SBATCH --gres=gpu:2\n" in script and '--nproc_per_node "${GPUS:-2}"' in script
     from prism.train.cli.train import build_config
 
     config = build_config(data["full"], "dlpe", None, {"loss": {"edge_loss": "joint"}})
@@ -200,7 +206,12 @@ def test_an_interrupt_is_passed_on_once_and_stops_the_sweep(tmp_path: Path):
     ready, seen = tmp_path / "ready", tmp_path / "seen"
     child = tmp_path / "child.py"
     child.write_text(
-        "import signal, sys, time\n"
+        "import os, signal, sys, time\n"
+        "def target(n):\n"
+        "    try: return os.readlink(f'/proc/self/fd/{n}')\n"
+        "    except OSError: return ''  # listdir's own descriptor, closed by now\n"
+        "fds = [target(n) for n in os.listdir('/proc/self/fd')]\n"
+        f"open({str(tmp_path / 'locked')!r}, 'w').write(str(any(f.endswith('/.lock') for f in fds)))\n"
         "hits = []\n"
         "signal.signal(signal.SIGINT, lambda *a: hits.append(1))\n"
         f"open({str(ready)!r}, 'w').close()\n"
@@ -214,15 +225,19 @@ def test_an_interrupt_is_passed_on_once_and_stops_the_sweep(tmp_path: Path):
         deadline = time.monotonic() + 30
         while not ready.exists() and time.monotonic() < deadline:
             time.sleep(0.01)
-        os.kill(os.getpid(), signal.SIGINT)
+        if ready.exists():  # else the child failed: the assertions below say so
+            os.kill(os.getpid(), signal.SIGINT)
 
     lines = []
     presser = threading.Thread(target=press_ctrl_c)
     presser.start()
-    summary = sweeps.run_sweep(runs, tmp_path / "s", lambda line, err: lines.append(line),
-                               program=(sys.executable, str(child)))
+    with sweeps.sweep_lock(tmp_path / "s") as lock:
+        summary = sweeps.run_sweep(runs, tmp_path / "s", lambda line, err: lines.append(line),
+                                   program=(sys.executable, str(child)), lock=lock)
     presser.join()
     assert seen.read_text() == "1"
+    # The run holds the sweep's lock too: a sweep killed while its run trains still keeps others out.
+    assert (tmp_path / "locked").read_text() == "True"
     assert summary.interrupted == "pe_seed0" and summary.exit_code == 130 and not summary.trained
     assert "rerun the same command" in lines[-1] and not (tmp_path / "s" / "logs" / "dl_seed0.log").exists()
 
@@ -240,6 +255,20 @@ def test_a_sweep_folder_holds_one_sweep(local, data, tmp_path: Path):
     (other / "notes.txt").write_text("mine")
     result = invoke("--manifest", data["edge_only"], "--out", other, "--plan-only")
     assert_only_error_line(result, f"{other}: holds files but no sweep.yaml")
+
+
+def test_a_second_sweep_in_a_running_sweeps_folder_is_refused(data, tmp_path: Path):
+    import fcntl
+
+    out = tmp_path / "s"
+    with sweeps.sweep_lock(out):
+        result = invoke("--manifest", data["full"], "--presets", "pe", "--out", out, "--plan-only")
+        assert_only_error_line(result, f"{out}: another prism-train sweep is running in this folder (started by pid "
+                                       f"{os.getpid()} on ", "wait for it to end or stop it")
+        assert not (out / "sweep.yaml").exists()
+    assert invoke("--manifest", data["full"], "--presets", "pe", "--out", out, "--plan-only").exit_code == 0
+    with open(out / ".lock") as handle:  # released when the sweep ends
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
 
 
 def _record(folder: Path, planned, run, files=("last.pt",)) -> Path:
@@ -313,7 +342,7 @@ def test_the_slurm_plan_runs_nothing_and_its_tasks_train_the_runs_a_local_sweep_
                     "--slurm")
     assert result.exit_code == 0, result.output
     assert "planned 2 runs" in result.stdout and f"sbatch {out / 'sweep.sbatch'}" in result.stdout
-    assert sorted(p.name for p in out.iterdir()) == ["commands.txt", "logs", "sweep.sbatch", "sweep.yaml"]
+    assert sorted(p.name for p in out.iterdir()) == [".lock", "commands.txt", "logs", "sweep.sbatch", "sweep.yaml"]
     lines = (out / "commands.txt").read_text().splitlines()
     assert lines == [f"prism-train --manifest {data['edge_only']} --preset {p} --seed 0 --out {out / (p + '_seed0')} "
                      + " ".join(CANONICAL) for p in ("dl", "pe")]

@@ -85,17 +85,18 @@ def sweep(
                           *options])
     shared = {"manifest": os.path.abspath(manifest),
               "val_manifest": os.path.abspath(val_manifest) if val_manifest else None, "options": list(options)}
-    every = sweeps.record_sweep(out, runs, command, shared)
-    if warning:
-        typer.echo(f"warning: {warning}", err=True)
-    if plan_only:
-        commands, script = sweeps.write_plan(out, every, gpus)
-        typer.echo(f"planned {_count(len(every), 'run')}: {commands} (one prism-train command per run) and "
-                   f"{script} (array 0-{len(every) - 1}); submit with: sbatch {script}")
-        return
-    typer.echo(f"sweep {out}: {_count(len(runs), 'run')} ({_count(len(entries), 'entry', 'entries')} x "
-               f"{_count(len(seed_list), 'seed')}); record: {out / 'sweep.yaml'}")
-    summary = sweeps.run_sweep(runs, out, lambda line, is_error: typer.echo(line, err=is_error))
+    with sweeps.sweep_lock(out) as lock:
+        every = sweeps.record_sweep(out, runs, command, shared)
+        if warning:
+            typer.echo(f"warning: {warning}", err=True)
+        if plan_only:
+            commands, script = sweeps.write_plan(out, every, gpus)
+            typer.echo(f"planned {_count(len(every), 'run')}: {commands} (one prism-train command per run) and "
+                       f"{script} (array 0-{len(every) - 1}); submit with: sbatch {script}")
+            return
+        typer.echo(f"sweep {out}: {_count(len(runs), 'run')} ({_count(len(entries), 'entry', 'entries')} x "
+                   f"{_count(len(seed_list), 'seed')}); record: {out / 'sweep.yaml'}")
+        summary = sweeps.run_sweep(runs, out, lambda line, is_error: typer.echo(line, err=is_error), lock=lock)
     failed = f", {len(summary.failed)} failed ({', '.join(summary.failed)})" if summary.failed else ""
     stopped = f", interrupted at {summary.interrupted}" if summary.interrupted else ""
     typer.echo(f"summary: {_count(len(runs), 'run')}: {len(summary.trained)} trained, {len(summary.skipped)} "
