@@ -168,6 +168,23 @@ def _lens(camera, field: str) -> _Lens:
     return _Lens(camera, field)
 
 
+def _in_frame(a: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """a @ rot for (..., 3) vectors (world -> camera with rot = R, the camera-to-world rotation).
+
+    Written out per column: a BLAS product wakes OpenBLAS's threads, which then spin on the
+    other core (CPU time the frame pays for; on 2 busy cores they also slow the main thread).
+    """
+    return a[..., 0:1] * rot[0] + a[..., 1:2] * rot[1] + a[..., 2:3] * rot[2]
+
+
+def _camera_s(scene: ColonScene, origin: np.ndarray) -> float:
+    """Arc length of the camera centre (3,): scene.tube_coordinates without its BLAS product."""
+    nodes = scene.centre[::8]
+    start = float(np.argmin(((nodes - origin) ** 2).sum(axis=1))) * 8 * scene.ds_mm
+    o = [np.array([float(v)]) for v in origin]
+    return float(scene._newton_s(*o, np.array([start]), 12)[0])
+
+
 # ---------------------------------------------------------------- the parametric mesh
 def _rows(scene: ColonScene, s_rows: np.ndarray) -> dict:
     """Every s-dependent factor of P(s, phi) and of its gradient, one value per row (K,)."""
@@ -269,7 +286,7 @@ def _plan(scene: ColonScene, lens: _Lens, origin, rot, s_cam: float, also=None):
     probe_s = np.linspace(s_lo, s_hi, max(2, int(math.ceil(s_hi - s_lo)) + 1))
     n_probe = _PROBE_COLS
     pts, _, _ = _grid(scene, probe_s, np.linspace(0.0, 2 * math.pi, n_probe + 1), gradient=False)
-    cam = (pts - origin) @ rot  # world -> camera: R^T (p - o)
+    cam = _in_frame(pts - origin, rot)  # world -> camera: R^T (p - o)
     dist = np.linalg.norm(cam, axis=-1)
     dirs = cam / dist[..., None]
     # How far the direction to the wall turns between neighbouring probes (rad).
@@ -281,7 +298,7 @@ def _plan(scene: ColonScene, lens: _Lens, origin, rot, s_cam: float, also=None):
     tp = np.maximum(np.concatenate([turn_p, turn_p[:, :1]], axis=1), np.concatenate([turn_p[:, -1:], turn_p], axis=1))
     seen = np.arccos(np.clip(dirs[..., 2], -1.0, 1.0)) <= lens.theta + ts + tp + 0.02
     if also is not None:
-        other = (pts - also) @ rot
+        other = _in_frame(pts - also, rot)
         other /= np.linalg.norm(other, axis=-1, keepdims=True)
         seen_other = np.arccos(np.clip(other[..., 2], -1.0, 1.0)) <= lens.theta + ts + tp + 0.1
     else:
@@ -514,7 +531,7 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
     lens = _lens(camera, field)
     width, height = lens.width, lens.height
     rot, origin = pose[:3, :3], pose[:3, 3]
-    s_cam = float(scene.tube_coordinates(origin[None])[0][0])
+    s_cam = _camera_s(scene, origin)
     f0 = float(scene.surface_residual(origin[None], s_guess=np.array([s_cam]))[0])
     if not f0 > 0:
         from prism.pipeline.errors import InputError
@@ -523,7 +540,7 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
 
     also = nxt[:3, 3] if nxt is not None and options.occlusion else None
     verts, grads, svals, tris, is_cap = _mesh(scene, *_plan(scene, lens, origin, rot, s_cam, also))
-    cam_v = (verts - origin) @ rot
+    cam_v = _in_frame(verts - origin, rot)
     u, v = lens.project(cam_v)
     front = (np.einsum("ij,ij->i", grads, verts - origin) < 0) | _cap_centres(tris, is_cap, len(verts))
     win, l1, l2, t_seed, _ = _raster(u, v, np.sqrt(np.einsum("ij,ij->i", cam_v, cam_v)), tris, width, height,
@@ -573,11 +590,7 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
     # The interpolated normal is good where the wall is flat over the triangle; where its
     # vertex normals spread by more than _EXACT_NORMAL_DEG (fold crests, polyps) the exact
     # gradient is computed instead, as the reference does.
-    g0, g1, g2 = (grads[tw[:, k]] for k in range(3))
-    n0, n1, n2 = (g / np.linalg.norm(np.where(seed_ok[:, None], g, 1.0), axis=-1, keepdims=True) for g in (g0, g1, g2))
-    spread = np.minimum(np.minimum(np.einsum("ij,ij->i", n0, n1), np.einsum("ij,ij->i", n0, n2)),
-                        np.einsum("ij,ij->i", n1, n2))
-    curved = np.nonzero(hit & ~redo & (spread < math.cos(math.radians(_EXACT_NORMAL_DEG))))[0]
+    curved = np.nonzero(hit & ~redo & _curved_triangles(grads, tris)[np.where(wall, w, 0)])[0]
     if curved.size:
         normal[curved] = _exact_normal(scene, origin, d_world[curved], t_hit[curved], s_hit[curved])
     if redo.any():
@@ -621,7 +634,7 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
     return RenderedFrame(
         rgb=rgb, depth=depth, pose=pose.copy(), valid=valid, occlusion=occlusion.reshape(shape),
         fold_edges=edges, shading=image(shading, np.float32), albedo=image(albedo, np.float32, 3),
-        specular=image(specular, np.float32), normals=image(nh @ rot, np.float32, 3),
+        specular=image(specular, np.float32), normals=image(_in_frame(nh, rot), np.float32, 3),
         field=ok.astype(np.uint8),
     )
 
@@ -738,6 +751,16 @@ def _trace_from(scene, origin, d, t_start, s_start, t_max):
     return tuple(out)
 
 
+def _curved_triangles(grads, tris) -> np.ndarray:
+    """(m,) bool per triangle: its vertex normals spread by more than _EXACT_NORMAL_DEG."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        unit = grads / np.linalg.norm(grads, axis=-1, keepdims=True)
+    n0, n1, n2 = (unit[tris[:, k]] for k in range(3))
+    low = np.minimum(np.minimum(np.einsum("ij,ij->i", n0, n1), np.einsum("ij,ij->i", n0, n2)),
+                     np.einsum("ij,ij->i", n1, n2))
+    return ~(low >= math.cos(math.radians(_EXACT_NORMAL_DEG)))  # NaN (the cap) counts as curved
+
+
 def _exact_normal(scene, origin, d, t, s) -> np.ndarray:
     """(m, 3) unit normals of f at o + t d (the reference renderer's scene._surface_gradient)."""
     pts = origin + t[:, None] * d
@@ -777,11 +800,11 @@ def _hidden_from(scene, lens: _Lens, verts, grads, tris, is_cap, centre, rot, pt
     def grid(a, b):
         return (a + 0.5) * k - 0.5 + mx, (b + 0.5) * k - 0.5 + my
 
-    cam_v = (verts - centre) @ rot
+    cam_v = _in_frame(verts - centre, rot)
     u, v = grid(*lens.project(cam_v))
     front = np.einsum("ij,ij->i", grads, verts - centre) < 0
     vec = pts - centre
-    cam_p = vec @ rot
+    cam_p = _in_frame(vec, rot)
     pu, pv = grid(*lens.project(cam_p))
     dist = np.sqrt(np.einsum("ij,ij->i", vec, vec))
     *_, (near, far, mid) = _raster(u, v, np.sqrt(np.einsum("ij,ij->i", cam_v, cam_v)), tris[~is_cap],
