@@ -47,10 +47,10 @@ How it compares (tests/datasets/test_synthetic_fast.py; bench/RESULTS.md "synth 
 clean renders agree with the reference to 44-62 dB PSNR, depth to < 1e-3 mm (median) and
 within 0.1 mm off contours, fold edges within a pixel; both differ on a few contour pixels
 where a ray grazes a fold's crest, and the fast occlusion also marks points whose segment
-dips < 0.1 mm into a crest, which the reference's march steps past. It is 2-3.5x faster than
-the reference at 360x288 on the shared 2-core VM, not the 30x issue 17 asks for: most of the
-time is now in per-pixel numpy passes (the refinement's evaluations of f, texture, the
-occlusion raster and its projections), each a few ms at ~100k pixels.
+dips < 0.1 mm into a crest, which the reference's march steps past. It takes 2.6-3.5x fewer
+CPU-seconds a frame than the reference at 360x288 on the shared 2-core VM (~0.2 s against
+0.47-0.71 s), not the 30x issue 17 asks for: the time is now in per-pixel numpy passes
+(occlusion, texture, the evaluations of f, encoding), each a few ms at ~100k pixels.
 """
 
 from __future__ import annotations
