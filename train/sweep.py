@@ -276,6 +276,29 @@ def _finished(folder: Path, config: Path) -> bool:
         (folder / (stages.get(s) or {}).get("checkpoint", f"stage{s}.pt")).is_file() for s in planned)
 
 
+def final_checkpoint(folder: Path) -> Path:
+    """The checkpoint a finished run ends with, the one to evaluate: the stage checkpoint of its
+    last planned stage (RUN/stage3.pt for a run with stage 3, else RUN/stage2.pt).
+
+    Raises:
+        InputError: `folder` holds no finished run (say what it holds instead).
+    """
+    folder = Path(folder)
+    state = run_state(folder)
+    if state != "finished":
+        raise InputError(folder, f"holds no finished run ({_UNFINISHED[state]}); expected a run folder whose every "
+                                 "planned stage ran (rerun the sweep to finish it)")
+    record = yaml.safe_load((folder / "config.yaml").read_text())["record"]
+    last = record["stages_planned"][-1]
+    # The record names it relative to the run folder (as run_state's check reads it).
+    return folder / ((record.get("stages") or {}).get(last) or {}).get("checkpoint", f"stage{last}.pt")
+
+
+#: What a folder holds instead of a finished run, by `run_state`.
+_UNFINISHED = {"new": "absent or empty", "resumable": "stopped: a last.pt, not every planned stage ran",
+               "started": "stopped before its first checkpoint", "foreign": "files but no config.yaml"}
+
+
 def stages_done(folder: Path) -> list[str]:
     """The stages a run folder's record says ran ([] without a readable record)."""
     try:
