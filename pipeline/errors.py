@@ -1,4 +1,4 @@
-"""Typed errors a user can act on.
+"""Typed errors a user can act on, and `plural` for the counts in messages.
 
 Library code raises these; the command lines turn them into one clear line on stderr and a
 non-zero exit. Every message names the file (or option) and what was expected, so the user
@@ -40,3 +40,14 @@ def check_last_dim(name: str, array, size: int) -> None:
     shape = tuple(array.shape)
     if len(shape) == 0 or shape[-1] != size:
         raise ShapeError(name, f"(..., {size})", shape)
+
+
+def plural(n: int, noun: str, many: str | None = None) -> str:
+    """`n` and `noun` as a message says them: "1 clip", "0 clips", "28 triplets".
+
+    Args:
+        n: the count.
+        noun: the singular.
+        many: the plural where it is not `noun + "s"` ("entries").
+    """
+    return f"{n} {noun if n == 1 else many or noun + 's'}"

@@ -124,13 +124,19 @@ class IngestOptions:
 
 @dataclass(frozen=True)
 class ClipResult:
-    """What happened to one clip: status "ingested" | "skipped" | "stale" | "failed"."""
+    """What happened to one clip: status "ingested" | "skipped" | "stale" | "failed".
+
+    `retry` is True for a failure a rerun of the same command may get past (an I/O error, a full
+    disk, a worker that died); False when the input itself is at fault (an InputError: a
+    calibration that does not fit the frames, a truncated video), which a rerun repeats.
+    """
 
     clip_id: str
     status: str
     frames: int = 0
     message: str = ""
     seconds: float = 0.0
+    retry: bool = False
 
 
 @dataclass
@@ -450,7 +456,8 @@ class _ClipJob:
                 self.store.delete_clip(self.source.clip_id)
             except OSError:
                 log.warning("could not remove the partial clip %s", self.source.clip_id)
-        return ClipResult(self.source.clip_id, "failed", 0, message, time.perf_counter() - self.start)
+        return ClipResult(self.source.clip_id, "failed", 0, message, time.perf_counter() - self.start,
+                          retry=isinstance(exc, OSError))
 
     def _close_frames(self) -> None:
         frames, self.frames = self.frames, None
@@ -805,7 +812,8 @@ def _run_here(todo, store: Store, options, threads, overlap, record, on_frames) 
 
 def _run_pool(todo, store_path, options, workers, threads, overlap, record, on_frames) -> None:
     def done(args: tuple, result: ClipResult | None, failure: str | None) -> None:
-        record(result if failure is None else ClipResult(args[1].clip_id, "failed", 0, failure))
+        # A worker that died (killed, out of memory) took its clip with it: a rerun may finish it.
+        record(result if failure is None else ClipResult(args[1].clip_id, "failed", 0, failure, retry=True))
 
     run_in_pool(_worker_job, [(store_path, s, options, threads, overlap) for s in todo], workers,
                 on_done=done, on_progress=on_frames)
@@ -813,6 +821,10 @@ def _run_pool(todo, store_path, options, workers, threads, overlap, record, on_f
 
 def iter_results_table(summary: IngestSummary) -> Iterator[str]:
     """Lines describing the clips that did not simply succeed (for the CLI's summary)."""
-    for r in summary.results:
-        if r.status in ("failed", "stale"):
-            yield f"  {r.status:7s} {r.clip_id}: {r.message}"
+    for r in bad_results(summary):
+        yield f"  {r.status:7s} {r.clip_id}: {r.message}"
+
+
+def bad_results(summary: IngestSummary) -> list[ClipResult]:
+    """The failed and stale clips of a run, by clip id."""
+    return [r for r in summary.results if r.status in ("failed", "stale")]

@@ -14,7 +14,7 @@ from prism.datasets import registry
 from prism.datasets.registry import DATASETS
 from prism.pipeline.cli.app import app, resolve_workers
 from prism.pipeline.cli.options import finite
-from prism.pipeline.errors import InputError
+from prism.pipeline.errors import InputError, plural
 from prism.pipeline.paths import default_raw, default_store
 from prism.pipeline.shards import parse_shard
 
@@ -72,7 +72,7 @@ def ingest(
     While it writes, a run holds a lock on its clips (STORE/locks/): a second run writing any
     of the same clips is refused; --shard jobs, which write other clips, run side by side.
     """
-    from prism.pipeline.ingest import IngestOptions, check_camera_file, iter_results_table, run_ingest
+    from prism.pipeline.ingest import IngestOptions, check_camera_file, run_ingest
 
     name = dataset.value
     if name == "videos" and camera is None:
@@ -95,13 +95,17 @@ def ingest(
         typer.echo(f"note: {line}", err=True)
     if not sources:
         raise InputError(raw, "no clip to ingest (check --bbps / --videos)")
-    typer.echo(f"ingest {name}: {len(sources)} clip(s) from {raw} into {store}"
+    typer.echo(f"ingest {name}: {plural(len(sources), 'clip')} from {raw} into {store}"
                + (f", shard {shard_k_n[0]}/{shard_k_n[1]}" if shard else ""))
     start = time.perf_counter()
     # The bar is made once the total is known: made earlier, it would print a line of its own
     # without one ("0frame [00:00, ?frame/s]") before the first with it.
     bar: tqdm | None = None
-    done = {"clips": 0, "todo": None}
+    done = {"clips": 0, "todo": None, "failed": 0}
+
+    def progress() -> str:
+        failed = f", {done['failed']} failed" if done["failed"] else ""
+        return f"{done['clips']}/{plural(done['todo'], 'clip')}{failed}"
 
     def on_start(clips: int, frames: int | None) -> None:
         nonlocal bar
@@ -110,21 +114,21 @@ def ingest(
         if clips == 0:  # every clip complete or stale: nothing to count
             return
         bar = tqdm(unit="frame", desc="ingest", dynamic_ncols=True, total=frames)
-        bar.set_postfix_str(f"0/{clips} clips")
+        bar.set_postfix_str(progress())
 
     def on_frames(n: int) -> None:
         if bar is not None:
             bar.update(n)
 
     def on_result(result) -> None:
+        # A failed clip is counted on the bar here; its reason is printed once, after the run
+        # (`report_bad_clips`), not here, in a table and in the error line as well.
         if result.status in ("skipped", "stale"):  # decided before the run, not part of its work
             return
         done["clips"] += 1
+        done["failed"] += result.status == "failed"
         if bar is not None:
-            bar.set_postfix_str(f"{done['clips']}/{done['todo']} clips")
-        tell = bar.write if bar is not None else typer.echo
-        if result.status == "failed":
-            tell(f"failed {result.clip_id}: {result.message}")
+            bar.set_postfix_str(progress())
 
     try:
         summary = run_ingest(sources, store, options, workers=n_workers, shard=shard_k_n, overwrite=overwrite,
@@ -144,27 +148,30 @@ def ingest(
         parts.append(f"{summary.count('stale')} stale")
     if summary.count("failed"):
         parts.append(f"{summary.count('failed')} failed")
-    typer.echo(f"ingest {name}: {len(summary.results)} clip(s): " + ", ".join(parts) + f" in {seconds:.1f} s")
-    for line in iter_results_table(summary):
-        typer.echo(line, err=True)
+    typer.echo(f"ingest {name}: {plural(len(summary.results), 'clip')}: " + ", ".join(parts) + f" in {seconds:.1f} s")
     if not summary.ok:
-        typer.echo(f"error: {failure_line(summary)}", err=True)
+        report_bad_clips(summary)
         raise typer.Exit(1)
 
 
-def failure_line(summary) -> str:
-    """The one `error:` line closing a run with failed or stale clips: how many, the first
-    reason (which names the file), and what to do."""
-    bad = [r for r in summary.results if r.status in ("failed", "stale")]
-    advice = []
-    if summary.count("failed"):
-        advice.append("rerun the same command to retry the failed clips (complete clips are kept)")
-    first = bad[0]
+def report_bad_clips(summary) -> None:
+    """Each failed or stale clip's reason, once: the one `error:` line when one clip is bad, else
+    a line per clip and an `error:` line counting them. A rerun is advised only where it can
+    help (a failure with `retry`: I/O, a worker that died), not after an input error, which it
+    would repeat."""
+    from prism.pipeline.ingest import bad_results, iter_results_table
+
+    bad = bad_results(summary)
     if len(bad) == 1:
-        head = f"clip {first.clip_id} {first.status}: {first.message}"
+        head = f"clip {bad[0].clip_id} {bad[0].status}: {bad[0].message}"
     else:
+        for line in iter_results_table(summary):
+            typer.echo(line, err=True)
         counts = " and ".join(f"{summary.count(s)} {s}" for s in ("failed", "stale") if summary.count(s))
-        head = f"{counts} of {len(summary.results)} clips (first, {first.clip_id}: {first.message})"
-    if summary.count("stale") and "--overwrite" not in head:  # a stale clip's message says it already
+        head = f"{counts} of {plural(len(summary.results), 'clip')} (each named above)"
+    advice = []
+    if any(r.retry for r in bad):
+        advice.append("rerun the same command to retry the failed clips (complete clips are kept)")
+    if len(bad) > 1 and summary.count("stale"):  # one stale clip's message says it already
         advice.append("pass --overwrite to re-ingest the stale ones")
-    return "; ".join([head, *advice])
+    typer.echo("error: " + "; ".join([head, *advice]), err=True)

@@ -9,7 +9,7 @@ import typer
 from tqdm import tqdm
 
 from prism.pipeline.cli.app import app
-from prism.pipeline.errors import InputError
+from prism.pipeline.errors import InputError, plural
 from prism.pipeline.paths import default_store
 from prism.pipeline.shards import parse_shard, select_shard
 
@@ -51,12 +51,17 @@ def maps(
     written = sum(1 for r in results if r.written)
     skipped = sum(1 for r in results if r.skipped and not r.written)
     failed = [r for r in results if r.error]
-    typer.echo(f"maps: {len(results)} clips, {written} written, {skipped} already done, {len(failed)} failed")
-    for r in failed:
-        typer.echo(f"  failed {r.clip_id}: {r.error}", err=True)
+    typer.echo(f"maps: {plural(len(results), 'clip')}, {written} written, {skipped} already done, "
+               f"{len(failed)} failed")
     if failed:
-        first = failed[0]
-        head = (f"clip {first.clip_id}: {first.error}" if len(failed) == 1
-                else f"{len(failed)} of {len(results)} clips failed (first, {first.clip_id}: {first.error})")
-        typer.echo(f"error: {head}; rerun the same command to retry (finished maps are kept)", err=True)
+        # Each reason once: in the error line for one clip, else a line per clip above it. A
+        # rerun is advised only where it can help (the disk, a worker that died).
+        if len(failed) == 1:
+            head = f"clip {failed[0].clip_id}: {failed[0].error}"
+        else:
+            for r in failed:
+                typer.echo(f"  failed {r.clip_id}: {r.error}", err=True)
+            head = f"{len(failed)} of {plural(len(results), 'clip')} failed (each named above)"
+        advice = "; rerun the same command to retry (finished maps are kept)" if any(r.retry for r in failed) else ""
+        typer.echo(f"error: {head}{advice}", err=True)
         raise typer.Exit(1)

@@ -45,10 +45,15 @@ class MapsRequest:
 
 @dataclass
 class ClipMapsResult:
+    """One clip's maps: those written, those already there, or why it failed. `retry` is True
+    for a failure a rerun may get past (the disk, a worker that died), False for one of the
+    clip's input (a damaged chunk), which a rerun repeats."""
+
     clip_id: str
     written: list[str] = field(default_factory=list)
     skipped: list[str] = field(default_factory=list)
     error: str | None = None
+    retry: bool = False
 
 
 def build_extractors(request: MapsRequest) -> list[Extractor]:
@@ -271,7 +276,7 @@ def _clip_maps(store: Store, clip_id: str, extractors: Sequence[Extractor], requ
     except PrismError as exc:
         return ClipMapsResult(clip_id, error=str(exc))
     except OSError as exc:  # a full disk, a read-only store: this clip's maps stay invisible
-        return ClipMapsResult(clip_id, error=_write_failure(store, exc))
+        return ClipMapsResult(clip_id, error=_write_failure(store, exc), retry=True)
 
 
 def run_maps(
@@ -296,7 +301,7 @@ def run_maps(
     results: list[ClipMapsResult] = []
 
     def done(args: tuple, result: ClipMapsResult | None, failure: str | None) -> None:
-        results.append(result if failure is None else ClipMapsResult(args[0], error=failure))
+        results.append(result if failure is None else ClipMapsResult(args[0], error=failure, retry=True))
 
     # One job per clip (not a fixed share of the clips per worker): progress arrives frame by
     # frame, and a worker that drew short clips takes more.

@@ -153,7 +153,10 @@ def test_truncated_video_fails_alone_and_a_rerun_retries_only_it(raw, tmp_path):
     args = ("hyperkvasir", "--root", root, "--out", out, "--size", 32, "--workers", 1)
     result = ingest(*args)
     assert result.exit_code == 1
-    assert f"failed  hyperkvasir-{bad_id}: {bad}: truncated: the header says 8 frames" in result.stderr
+    # The reason once, in the one error line; no rerun advice: the same file would fail again.
+    reason = f"{bad}: truncated: the header says 8 frames, only 2 could be decoded"
+    assert result.stderr.splitlines()[-1] == f"error: clip hyperkvasir-{bad_id} failed: {reason}"
+    assert result.output.count(reason) == 1
     store = Store(out)
     assert store.all_clip_ids() == sorted(f"hyperkvasir-{u}" for u in videos if u != bad_id)
     assert all(c.n_frames == 8 for c in store.clips())
@@ -251,7 +254,8 @@ def test_c3vd_missing_depth_file_and_bad_pose_line_fail_their_clips_only(raw, tm
     out = tmp_path / "s.zarr"
     result = ingest("c3vd", "--root", root, "--out", out, "--size", 32, "--workers", 1)
     assert result.exit_code == 1
-    assert f"failed  c3vd-cecum_t1_a: {root / 'cecum_t1_a' / '0002_depth.tiff'}: missing depth file" in result.stderr
+    assert (f"error: clip c3vd-cecum_t1_a failed: {root / 'cecum_t1_a' / '0002_depth.tiff'}: missing depth file"
+            in result.stderr)
     assert Store(out).clip_ids() == ["c3vd-cecum_t4_b"]
     shutil.copy(raw / "c3vd" / "cecum_t1_a" / "0002_depth.tiff", root / "cecum_t1_a")
     pose = root / "cecum_t1_a" / "pose.txt"
@@ -261,7 +265,7 @@ def test_c3vd_missing_depth_file_and_bad_pose_line_fail_their_clips_only(raw, tm
     pose.write_text("\n".join(lines) + "\n")
     again = ingest("c3vd", "--root", root, "--out", out, "--size", 32, "--workers", 1)
     assert again.exit_code == 1
-    assert f"failed  c3vd-cecum_t1_a: {pose}: line 3: 15 values, expected 16" in again.stderr
+    assert f"error: clip c3vd-cecum_t1_a failed: {pose}: line 3: 15 values, expected 16" in again.stderr
     assert "1 skipped" in again.stdout and Store(out).clip_ids() == ["c3vd-cecum_t4_b"]
     pose.write_text(good_pose)
     fixed = ingest("c3vd", "--root", root, "--out", out, "--size", 32, "--workers", 1)

@@ -73,9 +73,13 @@ def begun(monkeypatch) -> list[str]:
 
 
 def failed_line(result, clip_id: str) -> str:
-    """The summary's one line about a failed clip."""
-    lines = [line for line in result.stderr.splitlines() if line.startswith(f"  failed  {clip_id}: ")]
+    """The one line giving a failed clip's reason: the `error:` line when it is the only bad
+    clip, else its line of the list above it. The reason is printed nowhere else."""
+    heads = (f"  failed  {clip_id}: ", f"error: clip {clip_id} failed: ")
+    lines = [line for line in result.stderr.splitlines() if line.startswith(heads)]
     assert len(lines) == 1, result.stderr
+    reason = lines[0].split(": ", 1)[1] if lines[0].startswith("  ") else lines[0].split(" failed: ", 1)[1]
+    assert result.output.count(reason) == 1, result.output
     return lines[0]
 
 
@@ -127,7 +131,8 @@ def test_a_c3vd_calibration_file_that_leaves_no_valid_pixel_is_named_by_every_se
     calibration.write_text(C3VD_VALUES.format(a0=7.69243600037458e6))  # a0 x 10^4: every ray lands outside
     out = tmp_path / "s.zarr"
     result = ingest("c3vd", "--root", root, "--out", out)
-    assert_one_error_line(result, ("2 failed of 2 clips", f"the camera of {calibration} maps only"))
+    line = assert_one_error_line(result, "2 failed of 2 clips (each named above)")
+    assert "rerun" not in line  # a rerun would fail the same way: the calibration is at fault
     for clip_id in ("c3vd-cecum_t1_a", "c3vd-cecum_t4_b"):
         assert f"the camera of {calibration} maps only 0.0%" in failed_line(result, clip_id)
     assert begun == [] and Store(out).all_clip_ids() == []
@@ -315,8 +320,9 @@ def test_a_clip_of_another_ingest_format_is_stale_not_skipped(raw, tmp_path):
     store.set_clip_attrs("c3vd-cecum_t1_a", {"ingest_format": None})  # what code before the number recorded
     stale = ingest("c3vd", "--root", raw / "c3vd", "--out", out)
     assert stale.exit_code == 1 and "1 skipped" in stale.stdout
-    assert (f"  stale   c3vd-cecum_t1_a: ingested by code of another ingest format (None -> {INGEST_FORMAT}); "
-            "pass --overwrite to re-ingest") in stale.stderr.splitlines()
+    assert stale.stderr.splitlines()[-1] == (
+        f"error: clip c3vd-cecum_t1_a stale: ingested by code of another ingest format (None -> {INGEST_FORMAT}); "
+        "pass --overwrite to re-ingest")
     redone = ingest("c3vd", "--root", raw / "c3vd", "--out", out, "--overwrite")
     assert redone.exit_code == 0
     assert Store(out).clip("c3vd-cecum_t1_a").attrs["ingest_format"] == INGEST_FORMAT

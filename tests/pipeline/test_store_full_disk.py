@@ -48,9 +48,12 @@ def test_a_full_disk_mid_ingest_names_the_store_and_keeps_it_consistent(hk_raw: 
 
     monkeypatch.setattr(shard_files, "write_atomic", full)
     result = _ingest(hk_raw, store, "--max-frames", "6", "--overwrite")
-    line = assert_one_error_line(result, (str(store), "no space left on device"))
-    assert result.exit_code == 1
-    assert "OSError" not in line and "[Errno 28]" not in result.output
+    # Each clip's reason once, on its own line; a rerun can help once there is room again.
+    assert_one_error_line(result, "3 failed of 3 clips (each named above); rerun the same command to retry "
+                                  "the failed clips (complete clips are kept)")
+    failed = [line for line in result.stderr.splitlines() if line.startswith("  failed  hyperkvasir-")]
+    assert len(failed) == 3 and all(str(store) in line and "no space left on device" in line for line in failed)
+    assert "OSError" not in result.output and "[Errno 28]" not in result.output
     opened = Store(store)
     # Every clip the full disk stopped was removed whole: none half-written, none complete.
     assert opened.all_clip_ids() == opened.clip_ids() == []
@@ -72,7 +75,8 @@ def test_a_full_disk_leaves_earlier_complete_clips_untouched(hk_raw: Path, tmp_p
     write_layout("c3vd", other, clips=1, frames=4, size=(135, 108))
     result = runner.invoke(app, ["ingest", "c3vd", "--root", str(other), "--out", str(store), "--size", "32",
                                  "--workers", "1"])
-    assert_one_error_line(result, (str(store), "no space left on device", "c3vd-"))
+    assert_one_error_line(result, (str(store), "no space left on device", "c3vd-",
+                                   "; rerun the same command to retry the failed clips"))
     opened = Store(store)
     assert opened.clip_ids() == ids == opened.all_clip_ids()
     for clip_id, rgb in kept.items():

@@ -135,6 +135,41 @@ def test_cli_bad_options_give_one_clear_line(tmp_path: Path, args: list[str], me
     assert message in result.output
 
 
+def _failing_maps(monkeypatch, error: Exception) -> None:
+    from prism.pipeline.maps import run as run_module
+
+    def fail(store, clip_id, *args):
+        raise error
+
+    monkeypatch.setattr(run_module, "maps_for_clip", fail)
+
+
+def test_cli_names_each_failed_clip_once_and_advises_no_rerun_for_bad_input(tmp_path: Path, monkeypatch):
+    from prism.pipeline.errors import InputError
+
+    path = _store(tmp_path, n_clips=2)
+    _failing_maps(monkeypatch, InputError("rgb", "frame 3: cannot be read"))
+    result = CliRunner().invoke(app, ["maps", "--store", str(path)])
+    assert result.exit_code == 1
+    assert result.stdout.splitlines()[-1] == "maps: 2 clips, 0 written, 0 already done, 2 failed"
+    assert [line for line in result.stderr.splitlines() if line.strip() and not line.startswith("maps:")] == [
+        "  failed clip0: rgb: frame 3: cannot be read", "  failed clip1: rgb: frame 3: cannot be read",
+        "error: 2 of 2 clips failed (each named above)"]  # the bar's lines start with maps:
+    assert result.output.count("cannot be read") == 2
+
+
+def test_cli_puts_one_failed_clips_reason_in_the_error_line_and_advises_a_rerun_after_io(tmp_path: Path,
+                                                                                           monkeypatch):
+    path = _store(tmp_path, n_clips=1)
+    _failing_maps(monkeypatch, OSError(28, "No space left on device"))
+    result = CliRunner().invoke(app, ["maps", "--store", str(path)])
+    assert result.exit_code == 1
+    assert result.stdout.splitlines()[-1] == "maps: 1 clip, 0 written, 0 already done, 1 failed"
+    error = f"error: clip clip0: {path}: cannot write the maps (No space left on device); rerun the same command"
+    assert result.stderr.splitlines()[-1] == error + " to retry (finished maps are kept)"
+    assert result.output.count("No space left on device") == 1
+
+
 def test_cli_shards_cover_the_store_once(tmp_path: Path):
     path = _store(tmp_path, n_clips=3)
     for k in range(2):
