@@ -1,10 +1,16 @@
 """`prism-eval compare`: one table across evaluation runs, shaped like the paper's Table 3.
 
-Each run is a `prism-eval run` folder (its metrics.json; a folder holding several, such as a
-sweep's evaluations SWEEP_EVAL/<run>/metrics.json, stands for all of them). What a run trained
+Each run is a `prism-eval run` folder, or another method's outputs recorded by `prism-eval depth
+/ traj --out DIR` (prism.train.external), by its metrics.json; a folder holding several, such as a
+sweep's evaluations SWEEP_EVAL/<run>/metrics.json, stands for all of them. What a run trained
 is read from the checkpoint it evaluated: the maps and stage from metrics.json's "predictor",
 the seed and the rest of the training config from the config.yaml of that checkpoint's run
-folder (its `record` section names the input configuration).
+folder (its `record` section names the input configuration). Another method is a row of its
+own, named by its recorded name, with "-" in the check-mark columns (no prism configuration).
+
+The numbers of one column must mean the same thing: runs whose depth was scored with other depth
+options (scaling, range), or whose poses under another protocol, alignment or delta, are refused,
+naming two such runs (`allow_mixed` shows them anyway, with a note).
 
 Rows are configurations: runs whose training config and evaluation differ only in the seed
 form one row, with the mean and the sample standard deviation (ddof 1) over them and their
@@ -35,7 +41,7 @@ import pandas as pd
 import yaml
 
 from prism.pipeline.errors import InputError
-from prism.train import tables
+from prism.train import external, tables
 from prism.train.evaluate import PAPER_COLUMNS, RUN_SCHEMA
 
 __all__ = ["RunSetup", "RunRow", "Row", "Comparison", "TABLE_COLUMNS", "FORMATS", "OUT_SUFFIXES", "load_run",
@@ -61,6 +67,8 @@ _SPEED_KEYS = {"data": ("workers",)}
 _CHECK_COLUMNS = (("D.edge", "depth", "edge"), ("D.lum", "depth", "lum"), ("P.edge", "pose", "edge"),
                   ("P.lum", "pose", "lum"), ("S3", "stage3", None))
 TICK = "✓"
+#: The check-mark cells of another method's row: they do not apply.
+NOT_PRISM = "-"
 
 
 @dataclass(frozen=True)
@@ -77,6 +85,7 @@ class RunSetup:
         seed: the training seed (None without the run's config.yaml).
         config_file: the config.yaml read, or None.
         key: runs with equal keys differ only in the seed (None: groups with no other run).
+        method: another method's name (`prism-eval depth/traj --out`); None for a prism run.
     """
 
     depth_maps: tuple[str, ...] | None = None
@@ -88,6 +97,7 @@ class RunSetup:
     seed: int | None = None
     config_file: Path | None = None
     key: str | None = None
+    method: str | None = None
 
 
 @dataclass(frozen=True)
@@ -277,6 +287,8 @@ def run_setup(folder: Path, doc: Mapping[str, Any], name: str | None = None) -> 
     Raises:
         InputError: that config.yaml exists but cannot be read, or is not a YAML mapping.
     """
+    if external.is_external(doc):  # another method: it has no prism configuration by nature
+        return RunSetup(method=external.method_name(doc)), []
     predictor = doc.get("predictor") if isinstance(doc.get("predictor"), Mapping) else {}
     depth_maps, pose_maps = _maps(predictor.get("depth_maps")), _maps(predictor.get("pose_maps"))
     if depth_maps is None or pose_maps is None:  # another method's outputs: nothing recorded to group by
@@ -348,15 +360,63 @@ def rank_marks(values: Sequence[float | None], lower_is_better: bool) -> list[st
     return marks
 
 
-def _differences(docs: Sequence[dict], names: Sequence[str]) -> list[str]:
+def _run_names(folders: Sequence[Path], docs: Sequence[dict]) -> list[str]:
+    """Each run's name: another method's recorded name, else the shortest path suffix that tells
+    the folders apart; a name several runs share gets its path suffix in brackets."""
+    paths = _unique_names(folders)
+    names = [external.method_name(doc) or path for path, doc in zip(paths, docs)]
+    return [f"{name} [{path}]" if names.count(name) > 1 else name for name, path in zip(names, paths)]
+
+
+_POSE_KEYS = ("protocol", "align", "delta")
+_SCORED = {"pose": "poses", "depth": "depth maps"}
+
+
+def _scoring(doc: Mapping[str, Any], section: str) -> dict | None:
+    """How a run's numbers of one section ("depth" or "pose") were scored: the depth options, or
+    the pose protocol, alignment and delta; None when it measured nothing of that section (so that
+    a depth-only method is not told apart from prism runs by a protocol it never used)."""
+    columns = [c for c in TABLE_COLUMNS if (c in DEPTH_COLUMNS) == (section == "depth")]
+    table = doc["overall"]["table"] or {}
+    if all(table.get(c) is None for c in columns):
+        return None
+    options = doc["options"].get(section) if isinstance(doc["options"], Mapping) else None
+    options = options if isinstance(options, Mapping) else {}
+    if section == "depth":
+        return dict(options)
+    pose = {k: options.get(k) for k in _POSE_KEYS if options.get(k) is not None}
+    return {**pose, "protocol": doc.get("protocol") or options.get("protocol")}
+
+
+def _scoring_text(scoring: Mapping[str, Any]) -> str:
+    return ", ".join(f"{k} {v}" for k, v in scoring.items()) or "options not recorded"
+
+
+def _differences(docs: Sequence[dict], names: Sequence[str], folders: Sequence[Path],
+                 allow_mixed: bool = False) -> list[str]:
+    """Notes on what makes the runs less comparable.
+
+    Raises:
+        InputError: two runs whose depth (or pose) numbers were scored differently (another depth
+            scaling or range; another pose protocol, alignment or delta), unless `allow_mixed`:
+            best and second of one column would rank numbers that do not mean the same.
+    """
     notes = []
-    for key, label in (("protocol", "pose protocol"),):
-        seen = {n: d.get(key) for n, d in zip(names, docs)}
-        if len(set(seen.values())) > 1:
-            notes.append(f"the runs differ in {label}: " + ", ".join(f"{n} {v}" for n, v in seen.items()))
-    depth = {n: json.dumps(d["options"].get("depth"), sort_keys=True) for n, d in zip(names, docs)}
-    if len(set(depth.values())) > 1:
-        notes.append("the runs differ in depth options: " + "; ".join(f"{n} {v}" for n, v in depth.items()))
+    for section, label, columns in (("pose", "pose protocol, alignment or delta", "ATE/RTE/ROT"),
+                                    ("depth", "depth options (scaling, range)", "depth metrics")):
+        seen = [(n, f, _scoring(d, section)) for n, f, d in zip(names, folders, docs)]
+        seen = [(n, f, v) for n, f, v in seen if v is not None]
+        other = next(((n, f, v) for n, f, v in seen[1:] if json.dumps(v, sort_keys=True, default=str)
+                      != json.dumps(seen[0][2], sort_keys=True, default=str)), None)
+        if other is None:
+            continue
+        if not allow_mixed:
+            first = seen[0]
+            raise InputError(other[1], f"run {other[0]}'s {_SCORED[section]} were scored with "
+                             f"{_scoring_text(other[2])}, run {first[0]}'s with {_scoring_text(first[2])}; their "
+                             f"{columns} do not compare in one column (score them alike, or --allow-mixed to show "
+                             "them side by side anyway)")
+        notes.append(f"the runs differ in {label}: " + "; ".join(f"{n} {_scoring_text(v)}" for n, _, v in seen))
     for name, doc in zip(names, docs):  # prism.train.map_record: a result the user let through, said again here
         maps = (doc.get("inputs") or {}).get("maps")
         if isinstance(maps, dict) and maps.get("verified") is False:
@@ -444,13 +504,16 @@ def _table_rows(runs: Sequence[RunRow], groups: Sequence[Sequence[int]]) -> list
             if labels.count(row.label) > 1 and row.n > 1 else row for row in rows]
 
 
-def compare_runs(paths: Sequence[str | Path], baseline: str | Path | None = None) -> Comparison:
+def compare_runs(paths: Sequence[str | Path], baseline: str | Path | None = None,
+                 allow_mixed: bool = False) -> Comparison:
     """Read the runs, group them by configuration and rank every column.
 
     Args:
         paths: run folders, their metrics.json, or folders holding run folders (at least one).
         baseline: a run folder to measure changes against (added as the first run when it is
             not among `paths`); its row is the baseline row.
+        allow_mixed: show runs scored with other depth options or pose protocols side by side
+            (noted) instead of refusing them (see `_differences`).
     """
     found = find_runs(paths)
     loaded = [load_run(p) for p in found]
@@ -462,7 +525,7 @@ def compare_runs(paths: Sequence[str | Path], baseline: str | Path | None = None
         if base_folder not in folders:
             loaded.insert(0, (base_folder, base_doc))
             folders.insert(0, base_folder)
-    names = _unique_names(folders)
+    names = _run_names(folders, [d for _, d in loaded])
     notes: list[str] = []
     runs = []
     for name, folder, (_, doc) in zip(names, folders, loaded):
@@ -471,7 +534,7 @@ def compare_runs(paths: Sequence[str | Path], baseline: str | Path | None = None
         runs.append(RunRow(name, folder, tuple(tables.table_values(doc["overall"]["table"])),
                            str(doc.get("protocol")), doc["options"], setup))
     groups, group_notes = _groups(runs)
-    notes = _differences([d for _, d in loaded], names) + notes + group_notes
+    notes = _differences([d for _, d in loaded], names, folders, allow_mixed) + notes + group_notes
 
     rows = _table_rows(runs, groups)
     notes += [f"{row.label}: {name} was measured in {count} of its {row.n} runs; its mean is over those"
@@ -512,8 +575,11 @@ def _number(row: Row, c: int) -> str:
 
 
 def _checks(comparison: Comparison, row: Row) -> list[str]:
-    """The check-mark cells of a row: D.edge D.lum P.edge P.lum S3 (and joint): TICK, "" or "?"."""
+    """The check-mark cells of a row: D.edge D.lum P.edge P.lum S3 (and joint): TICK, "" or "?";
+    NOT_PRISM for another method's row."""
     s = row.setup
+    if s.method is not None:  # another method: no prism configuration to mark
+        return [NOT_PRISM] * (len(_CHECK_COLUMNS) + comparison.has_joint)
     cells = []
     for _, kind, name in _CHECK_COLUMNS:
         maps = s.depth_maps if kind == "depth" else s.pose_maps if kind == "pose" else None
@@ -537,7 +603,9 @@ def _legend(comparison: Comparison, marks: str) -> list[str]:
         lines.append("D.edge / D.lum: DepthNet takes the edge / luminance map after RGB; P.edge / P.lum: PoseNet "
                      "does; S3: the evaluated checkpoint is after stage 3 (PoseNet refined with the edge-guided loss)"
                      + ("; joint: trained with the joint edge loss" if comparison.has_joint else "")
-                     + "; ? not recorded.")
+                     + "; ? not recorded"
+                     + ("; - another method (no prism configuration)." if any(r.setup.method for r in comparison.runs)
+                        else "."))
     if comparison.baseline is not None:
         lines.append(f"Changes of the mean against {comparison.rows[comparison.baseline].label}: ▼ down, ▲ up.")
     return lines
@@ -667,7 +735,7 @@ def comparison_csv(comparison: Comparison) -> str:
 def comparison_json(comparison: Comparison) -> dict:
     """The table as a JSON-able dict (for --json): its rows with means, stds and marks, and the runs."""
     def setup(s: RunSetup) -> dict:
-        return {"configuration": s.configuration, "preset": s.preset, "seed": s.seed,
+        return {"configuration": s.configuration, "preset": s.preset, "seed": s.seed, "method": s.method,
                 "depth_maps": None if s.depth_maps is None else list(s.depth_maps),
                 "pose_maps": None if s.pose_maps is None else list(s.pose_maps), "stage3": s.stage3, "joint": s.joint,
                 "config_file": None if s.config_file is None else str(s.config_file)}

@@ -30,7 +30,7 @@ from prism.train import metrics, plots, tables, trajectory_io
 from prism.train.evaluate import ClipEvaluation, ClipSpec, EvalResult, FrameBatch
 
 __all__ = ["DEFAULT_STRIPS", "RESULT_FILES", "json_safe", "safe_name", "strip_frames", "RunWriter", "run_markdown",
-           "write_json", "write_text_atomic"]
+           "write_json", "write_results", "write_text_atomic"]
 
 log = logging.getLogger(__name__)
 
@@ -155,10 +155,17 @@ class RunWriter:
     def finish(self, result: EvalResult) -> dict:
         """metrics.md, then metrics.json (the mark of a finished run), each atomically; returns the
         metrics document."""
-        doc = json_safe(result.to_json())
-        write_text_atomic(self.out / "metrics.md", run_markdown(doc))
-        write_json(self.out / "metrics.json", doc)
-        return doc
+        return write_results(self.out, result.to_json())
+
+
+def write_results(out: Path, doc: Mapping[str, Any]) -> dict:
+    """A result folder's RESULT_FILES from its metrics document: metrics.md, then metrics.json
+    (the mark of a finished result), each atomically; returns the document as written (NaN as
+    null). Used for `prism-eval run` and for another method's outputs (prism.train.external)."""
+    doc = json_safe(doc)
+    write_text_atomic(Path(out) / "metrics.md", run_markdown(doc))
+    write_json(Path(out) / "metrics.json", doc)
+    return doc
 
 
 def _pose_text(options: Mapping[str, Any]) -> str:
@@ -173,13 +180,17 @@ def _pose_text(options: Mapping[str, Any]) -> str:
 
 
 def run_markdown(doc: Mapping[str, Any]) -> str:
-    """metrics.md of a run from its metrics.json document."""
+    """metrics.md of a run (or of another method's outputs) from its metrics.json document."""
     options = doc["options"]
-    depth = options["depth"]
+    depth = options.get("depth")
     predictor = doc.get("predictor", {})
-    lines = ["# prism-eval run", ""]
+    method = doc.get("method") if isinstance(doc.get("method"), Mapping) else None
+    lines = [f"# {method['name']}: another method's outputs, scored by prism-eval" if method else "# prism-eval run",
+             ""]
     source = predictor.get("checkpoint") or predictor.get("kind", "")
-    if source:
+    if method:
+        lines.append("- files scored: see `inputs` in metrics.json")
+    elif source:
         lines.append(f"- model: `{source}`" + (f" (preset {predictor['preset']}, stage {predictor['stage']})"
                                                 if predictor.get("preset") else ""))
     inputs = doc.get("inputs", {})
@@ -189,13 +200,20 @@ def run_markdown(doc: Mapping[str, Any]) -> str:
     if isinstance(maps, Mapping) and maps.get("problems"):
         lines.append(f"- **maps not of the kind the model was trained on** (--allow-other-maps): "
                      f"{'; '.join(maps['problems'])}")
-    scaling = depth["scaling"]
-    scaling_text = "median scaling per frame" if scaling == "median" else (
-        "no scaling" if scaling == "none" else f"fixed scale {scaling}")
-    lines.append(f"- depth: {scaling_text}, capped to [{depth['min_depth']:g}, {depth['max_depth']:g}] mm, "
-                 "within the valid mask where ground truth > 0; mean over frames")
-    lines.append(f"- {_pose_text(options)}; trajectories chained from the ground-truth first pose; "
-                 "overall = mean over clips")
+    if depth is None:
+        lines.append("- depth: not measured")
+    else:
+        scaling = depth["scaling"]
+        scaling_text = "median scaling per frame" if scaling == "median" else (
+            "no scaling" if scaling == "none" else f"fixed scale {scaling}")
+        lines.append(f"- depth: {scaling_text}, capped to [{depth['min_depth']:g}, {depth['max_depth']:g}] mm, "
+                     "within the valid mask where ground truth > 0; mean over frames")
+    if options.get("pose") is None:
+        lines.append("- pose: not measured")
+    else:
+        chained = ("trajectories as the method wrote them" if method
+                   else "trajectories chained from the ground-truth first pose")
+        lines.append(f"- {_pose_text(options)}; {chained}; overall = mean over clips")
     lines.append("- lengths in mm, ROT in degrees; lower is better except δ (higher is better)")
     lines.append("")
     header = ["clip", "frames", *tables.COLUMN_NAMES]

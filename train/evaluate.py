@@ -40,6 +40,7 @@ __all__ = [
     "ClipEvaluation",
     "EvalResult",
     "table_row",
+    "pose_over_clips",
     "clips_from_manifest",
     "check_clip_inputs",
     "read_frames",
@@ -214,17 +215,8 @@ class EvalResult:
         return metrics.aggregate_depth(frames, self.options.depth)
 
     def pose_summary(self) -> dict | None:
-        """Per-clip pose statistics averaged over clips (every clip weighs the same)."""
-        results = [c.pose for c in self.clips if c.pose is not None]
-        if not results:
-            return None
-        summary: dict[str, Any] = {"aggregation": "mean over clips", "n_clips": len(results),
-                                   "protocol": results[0]["protocol"], "headline": results[0]["headline"]}
-        for key in ("ate", "rte", "rot"):
-            if key in results[0]:
-                stats = [s for s in results[0][key] if s != "n"]
-                summary[key] = {s: float(np.mean([r[key][s] for r in results])) for s in stats}
-        return summary
+        """Per-clip pose statistics averaged over clips (see `pose_over_clips`)."""
+        return pose_over_clips([c.pose for c in self.clips if c.pose is not None])
 
     def to_json(self) -> dict:
         """metrics.json: options, the overall row and every clip's, with full statistics.
@@ -265,6 +257,21 @@ class EvalResult:
             },
             "per_clip": per_clip,
         }
+
+
+def pose_over_clips(results: Sequence[Mapping]) -> dict | None:
+    """Trajectory metrics of several clips (`metrics.trajectory_metrics` results, one protocol)
+    averaged over clips, every clip weighing the same (a trajectory is defined within a clip);
+    None without any."""
+    if not results:
+        return None
+    summary: dict[str, Any] = {"aggregation": "mean over clips", "n_clips": len(results),
+                               "protocol": results[0]["protocol"], "headline": results[0]["headline"]}
+    for key in ("ate", "rte", "rot"):
+        if key in results[0]:
+            stats = [s for s in results[0][key] if s != "n"]
+            summary[key] = {s: float(np.mean([r[key][s] for r in results])) for s in stats}
+    return summary
 
 
 def table_row(depth: Mapping | None, pose: Mapping | None) -> dict[str, float | None]:

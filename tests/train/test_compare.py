@@ -121,10 +121,13 @@ def test_runs_with_the_same_folder_name_are_told_apart(tmp_path: Path):
     assert [r.name for r in cmp.compare_runs([a, b]).runs] == ["x/eval", "y/eval"]
 
 
-def test_different_protocols_are_noted(tmp_path: Path):
+def test_different_protocols_are_refused_or_with_allow_mixed_noted(tmp_path: Path):
     a = write_run(tmp_path / "a", {"ATE": 1.0})
     b = write_run(tmp_path / "b", {"ATE": 2.0}, protocol="simcol")
-    table = cmp.compare_runs([a, b])
+    with pytest.raises(InputError, match=r"b: run b's poses were scored with protocol simcol.*run a's with protocol "
+                                         r"prism.*do not compare in one column"):
+        cmp.compare_runs([a, b])
+    table = cmp.compare_runs([a, b], allow_mixed=True)
     assert table.notes and "pose protocol" in table.notes[0]
 
 

@@ -6,12 +6,16 @@
     prism-eval predict --checkpoint CKPT (--video FILE [--camera CAMERA.yaml] | --store STORE --clip ID
                        | --images DIR [--fps 25]) --out DIR [--edges SPEC] [--lum SPEC] [--allow-other-maps]
     prism-eval compare DIR1 DIR2 ... | SWEEP_EVAL [--baseline DIR] [--format text|markdown|latex|csv]
-                       [--out FILE.md|.tex|.csv|.png|STEM ...] [--json]
+                       [--out FILE.md|.tex|.csv|.png|STEM ...] [--allow-mixed] [--json]
     prism-eval traj  --gt GT.txt --est EST.txt [--format tum|kitti] [--align sim3|se3|scale|none]
                      [--delta 1] [--protocol prism|simcol|sfmlearner] [--max-diff 0.01] [--json]
+                     [--out DIR [--name METHOD] [--clip ID]]
     prism-eval depth --gt DIR --pred DIR [--format c3vd|npy|png16] [--pred-format npy|png16]
                      [--png-scale MM_PER_UNIT] [--max-depth 100] [--min-depth 0.001]
-                     [--scaling median|none|FACTOR] [--json]
+                     [--scaling median|none|FACTOR] [--json] [--out DIR [--name METHOD] [--clip ID]]
+
+`traj` and `depth` score any method's outputs; with --out they also record them as a result
+`compare` reads (prism.train.external: DIR/metrics.json, one method per folder, one clip per call).
 
 Commands stay thin: read the files (prism.train.trajectory_io, prism.train.depth_io), call
 the library (prism.train.metrics, .evaluate, .predict, .compare), print a table or JSON. Bad
@@ -79,6 +83,44 @@ def _json_safe(x):
 
 def _value(x):
     return None if x is None else x.value
+
+
+def _out_option():
+    return typer.Option(None, "--out", help="Also record the scores in DIR/metrics.json (and metrics.md) for "
+                                            "`prism-eval compare`; depth and traj of one method go to one DIR.")
+
+
+def _name_option():
+    return typer.Option(None, "--name", help="With --out: the method's name, its row in compare (default: the "
+                                             "name DIR records, else the prediction folder's / file's name).")
+
+
+def _clip_option():
+    return typer.Option(None, "--clip", help="With --out: the clip scored (default: the ground-truth folder's "
+                                             "name, or the ground-truth file's stem less `_gt`).")
+
+
+def _prepare_out(out: Path | None, name: str | None, clip: str | None, default_name: str, kind: str, gt: Path,
+                 options: dict):
+    """Check --out before scoring (prism.train.external.prepare); None without --out."""
+    from prism.train import external
+
+    if out is None:
+        for option, value in (("--name", name), ("--clip", clip)):
+            if value is not None:
+                raise InputError(option, f"{option} names what --out records; give --out DIR with it")
+        return None
+    return external.prepare(out, name, default_name, kind, clip or external.default_clip(kind, gt), options)
+
+
+def _write_out(pending, part: dict, files: dict, as_json: bool) -> None:
+    """Write the pending result; its notes on stderr, where it went on stdout (not with --json)."""
+    doc, notes = pending.write(part, files)
+    for note in notes:
+        typer.echo(f"note: {note}", err=True)
+    if not as_json:
+        typer.echo(f"{pending.name}, clip {pending.clip} -> {pending.out / 'metrics.json'} "
+                   f"({doc['overall']['n_clips']} clip(s) recorded)")
 
 
 # --- traj ---------------------------------------------------------------------------------------
@@ -165,13 +207,21 @@ def traj(
         0.01, "--max-diff", min=0.0, callback=finite, help="TUM: largest time difference (s) of associated poses."
     ),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+    out: Optional[Path] = _out_option(),
+    name: Optional[str] = _name_option(),
+    clip: Optional[str] = _clip_option(),
 ) -> None:
     """ATE, RTE and ROT of an estimated trajectory against the reference.
 
     TUM files pair poses by timestamp (nearest within --max-diff, as evo); a timestamp that
     several lines of one file share pairs by its last line (a warning names the others).
-    KITTI files pair by line, so they must be equally long. Lengths are in the files' unit, angles in degrees.
+    KITTI files pair by line, so they must be equally long. Lengths are in the files' unit, angles in degrees
+    (mm, to compare with prism runs). --out DIR records the scores for `prism-eval compare`.
     """
+    from prism.train.external import pose_options
+
+    pending = _prepare_out(out, name, clip, est.stem, "pose", gt,
+                           pose_options(protocol.value, _value(align), delta) if out is not None else {})
     ref, traj_est, info = load_trajectory_pair(gt, est, _value(fmt), max_diff)
     result = metrics.trajectory_metrics(
         ref.poses, traj_est.poses, protocol=protocol.value, align=_value(align), delta=delta
@@ -195,6 +245,8 @@ def traj(
             f"(--max-diff {max_diff} s)",
             err=True,
         )
+    if pending is not None:
+        _write_out(pending, {"pose": {k: v for k, v in result.items() if k != "files"}}, info, as_json)
 
 
 # --- depth --------------------------------------------------------------------------------------
@@ -223,11 +275,13 @@ def evaluate_depth_folders(
     gt_format: str = "c3vd",
     pred_format: str | None = None,
     png_scale: float | None = None,
+    clip: str | None = None,
 ) -> dict:
-    """Pair the folders' files by frame number, evaluate every frame, aggregate."""
+    """Pair the folders' files by frame number, evaluate every frame, aggregate (per clip: `clip`,
+    by default the ground-truth folder's name)."""
     pred_format = pred_format or depth_io.detect_prediction_format(pred_dir)
     pairs = depth_io.pair_depth_files(gt_dir, pred_dir, gt_format, pred_format)
-    clip = Path(gt_dir).resolve().name
+    clip = clip or Path(gt_dir).resolve().name
     frames = []
     for pair in pairs:
         gt = depth_io.load_depth(pair.gt, gt_format, png_scale)
@@ -316,21 +370,30 @@ def depth(
     as_json: bool = typer.Option(
         False, "--json", help="Print the result (with per-frame values) as JSON."
     ),
+    out: Optional[Path] = _out_option(),
+    name: Optional[str] = _name_option(),
+    clip: Optional[str] = _clip_option(),
 ) -> None:
     """Depth metrics (abs_rel, sq_rel, rmse, rmse_log, mae, medae, a1-a3) of predicted maps.
 
     Files pair by frame number: the digits that end the name, after removing the extension
     and a trailing `_depth` (0012_depth.tiff, 0012.npy, frame_0012.png are frame 12). Every
     ground-truth frame needs a prediction of the same shape, and vice versa.
+    --out DIR records the scores for `prism-eval compare`.
     """
     options = metrics.DepthOptions(
         max_depth=max_depth, min_depth=min_depth, scaling=parse_scaling(scaling)
     )
-    result = evaluate_depth_folders(gt, pred, options, fmt.value, _value(pred_format), png_scale)
+    pending = _prepare_out(out, name, clip, Path(pred).resolve().name, "depth", gt, options.to_dict())
+    result = evaluate_depth_folders(gt, pred, options, fmt.value, _value(pred_format), png_scale,
+                                    clip=None if pending is None else pending.clip)
     if as_json:
         typer.echo(json.dumps(_json_safe(result), indent=2))
     else:
         typer.echo(_depth_table(result))
+    if pending is not None:
+        part = {"depth": result["per_clip"][pending.clip], "depth_frames": result["per_frame"]}
+        _write_out(pending, part, result["files"], as_json)
 
 
 # --- run ----------------------------------------------------------------------------------------
@@ -579,8 +642,9 @@ class CompareFormat(str, Enum):
 @app.command()
 def compare(
     runs: list[Path] = typer.Argument(
-        ..., help="prism-eval run output folders (or their metrics.json), or folders holding several, "
-                  "such as an evaluated sweep (EVAL/<run>/metrics.json)."),
+        ..., help="prism-eval run output folders (or their metrics.json), other methods' folders written by "
+                  "`depth/traj --out`, or folders holding several, such as an evaluated sweep "
+                  "(EVAL/<run>/metrics.json)."),
     baseline: Optional[Path] = typer.Option(None, "--baseline", help="Mark changes against this run's row."),
     fmt: CompareFormat = typer.Option(
         CompareFormat.text, "--format", help="What is printed: text (aligned, best *, second '), markdown, "
@@ -589,6 +653,10 @@ def compare(
         None, "--out", help="Also write the table to FILE, in the format its suffix names: .txt .md .tex .csv "
                             ".json, or .png (bar chart of AbsRel and ATE, error bars over seeds); any other "
                             "path is a stem: STEM.md, STEM.csv, STEM.tex and STEM.png. Repeatable."),
+    allow_mixed: bool = typer.Option(
+        False, "--allow-mixed", help="Show runs whose depth or poses were scored differently (depth scaling or "
+                                     "range; pose protocol, alignment or delta) side by side, with a warning, "
+                                     "instead of refusing them."),
     as_json: bool = typer.Option(False, "--json", help="Print the table as JSON (instead of --format)."),
 ) -> None:
     """One table across runs, shaped like the paper's Table 3.
@@ -596,11 +664,13 @@ def compare(
     Runs that differ only in the training seed (read from the config.yaml beside each evaluated
     checkpoint) form one row: mean ± std over them, n runs. Check marks say which maps DepthNet
     and PoseNet take and whether the checkpoint is after stage 3; then depth, then pose metrics.
-    The best value of each column is marked, and the second.
+    The best value of each column is marked, and the second. Another method's outputs
+    (`depth/traj --out`) are a row of their own, named by the method, "-" in the check marks.
+    Runs scored with other depth options or another pose protocol are refused (--allow-mixed).
     """
     from prism.train import compare as comparing
 
-    table = comparing.compare_runs(runs, baseline)
+    table = comparing.compare_runs(runs, baseline, allow_mixed)
     if out:
         comparing.write_outputs(table, out)
     for note in table.notes:
