@@ -20,7 +20,7 @@ import os
 from typing import NoReturn
 
 import typer
-from typer.core import TyperCommand, TyperGroup
+from typer.core import TyperCommand, TyperGroup, TyperOption
 
 from prism.pipeline.errors import InputError, PrismError
 
@@ -88,8 +88,26 @@ def _os_error(exc: OSError) -> NoReturn:
     raise typer.Exit(EXIT_FAILED) from None
 
 
+#: The order `--help` lists sub-commands in: the order they are run in (prism-data, then
+#: prism-eval); others follow in the order they were registered.
+COMMAND_ORDER = ("synth", "ingest", "maps", "stats", "sample", "inspect", "export",
+                 "predict", "run", "depth", "traj", "compare")
+
+
 class _OneLineErrors:
-    """Bad input and refused file operations as one `error:` line; bugs keep their traceback."""
+    """Bad input and refused file operations as one `error:` line; bugs keep their traceback.
+
+    `--help` shows no value-type column: typer >= 0.20 marks every option `<bool>`, `<str>`,
+    `<path>` there (flags included), which only repeats what each option's help says and takes
+    a third of the table's width. An empty metavar hides it; ranges (`[x>=1]`) still show.
+    """
+
+    def get_params(self, ctx):
+        params = super().get_params(ctx)
+        for param in params:
+            if isinstance(param, TyperOption) and param.metavar is None:
+                param.metavar = ""
+        return params
 
     def make_context(self, info_name, args, parent=None, **extra):
         try:
@@ -119,16 +137,29 @@ class _OneLineErrors:
 
 
 class PrismGroup(_OneLineErrors, TyperGroup):
-    """A typer group with prism's error policy (PrismError and usage errors: exit 2)."""
+    """A typer group with prism's error policy (PrismError and usage errors: exit 2), listing
+    its sub-commands in `COMMAND_ORDER`."""
+
+    def list_commands(self, ctx) -> list[str]:
+        names = super().list_commands(ctx)
+        return sorted(names, key=lambda n: (COMMAND_ORDER.index(n) if n in COMMAND_ORDER else len(COMMAND_ORDER),
+                                            names.index(n)))
 
 
 class PrismCommand(_OneLineErrors, TyperCommand):
     """A single typer command with prism's error policy (`@app.command(cls=PrismCommand)`)."""
 
 
+class _PrismTyper(typer.Typer):
+    """A typer app whose sub-commands are PrismCommands (their `--help` as the group's)."""
+
+    def command(self, name=None, *, cls=None, **kwargs):
+        return super().command(name, cls=cls or PrismCommand, **kwargs)
+
+
 def make_app(name: str, help_text: str) -> typer.Typer:
     """A typer app with prism's error policy, for prism-data, prism-train and prism-eval."""
-    application = typer.Typer(
+    application = _PrismTyper(
         name=name,
         help=help_text,
         cls=PrismGroup,
@@ -147,7 +178,7 @@ def make_app(name: str, help_text: str) -> typer.Typer:
 
 app = make_app(
     "prism-data",
-    "Turn raw endoscopy video into PRISM training data: synth, ingest, maps, stats, sample, inspect.",
+    "Turn raw endoscopy video into PRISM training data: synth, ingest, maps, stats, sample, inspect, export.",
 )
 
 
