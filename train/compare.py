@@ -191,7 +191,8 @@ def load_run(path: str | Path) -> tuple[Path, dict]:
     path = Path(path)
     file = path / "metrics.json" if path.is_dir() else path
     if not file.is_file():
-        raise InputError(path, "has no metrics.json (is it a `prism-eval run` output folder?)")
+        raise InputError(path, "has no metrics.json (is it a `prism-eval run` output folder, or one of "
+                               "`prism-eval depth/traj --out`?)")
     try:
         doc = json.loads(file.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
@@ -236,7 +237,8 @@ def find_runs(paths: Sequence[str | Path]) -> list[Path]:
         if not inside:
             raise InputError(path, "has no metrics.json, nor any folder below it (is it a `prism-eval run` output "
                                    "folder, or a folder of them? a training run or sweep is evaluated first, with "
-                                   "`prism-eval run --checkpoint RUN/stage3.pt --out EVAL/RUN`)")
+                                   "`prism-eval run --checkpoint RUN/stage3.pt --out EVAL/RUN`; another method's "
+                                   "outputs with `prism-eval depth/traj ... --out EVAL/METHOD`)")
         found += inside
     seen: dict[Path, Path] = {}
     for path in found:
@@ -422,6 +424,42 @@ def _differences(docs: Sequence[dict], names: Sequence[str], folders: Sequence[P
         if isinstance(maps, dict) and maps.get("verified") is False:
             notes.append(f"{name} was scored on maps of another kind than its training maps (--allow-other-maps): "
                          + "; ".join(maps.get("problems") or ["see its metrics.json"]))
+    return notes + _test_set_notes(docs, names)
+
+
+def _test_set(doc: Mapping[str, Any]) -> dict[str, int] | None:
+    """The clips a run scored, with their frame counts (None when it records none)."""
+    clips = doc.get("per_clip")
+    if not isinstance(clips, Mapping) or not clips:
+        return None
+    return {str(c): int(v.get("n_frames") or 0) if isinstance(v, Mapping) else 0 for c, v in clips.items()}
+
+
+def _listed(names: Sequence[str], most: int = 3) -> str:
+    return ", ".join(names[:most]) + (f" and {len(names) - most} more" if len(names) > most else "")
+
+
+def _test_set_notes(docs: Sequence[dict], names: Sequence[str]) -> list[str]:
+    """A note for each run scored on other clips (or other frame counts of a clip) than the first
+    run that records its clips: its overall row averages other test data.
+
+    A note and not a refusal: clip names are given by hand for another method's outputs
+    (`prism-eval depth/traj --clip`) and may name the same clips otherwise."""
+    sets = [(n, t) for n, t in zip(names, map(_test_set, docs)) if t is not None]
+    if not sets:
+        return []
+    (first, reference), notes = sets[0], []
+    for name, clips in sets[1:]:
+        only = [c for c in clips if c not in reference]
+        missing = [c for c in reference if c not in clips]
+        frames = [f"{c} {reference[c]} vs {clips[c]}" for c in clips if c in reference and clips[c] != reference[c]]
+        parts = ([f"clips only in {name}: {_listed(only)}"] if only else []) + (
+            [f"clips only in {first}: {_listed(missing)}"] if missing else []) + (
+            [f"frames of clip {_listed(frames)}"] if frames else [])
+        if parts:
+            notes.append(f"{name} was scored on other test data than {first} ({'; '.join(parts)}): their overall rows "
+                         "average different frames (name another method's clips as the runs do with "
+                         "`prism-eval depth/traj --clip`)")
     return notes
 
 
