@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 from prism.datasets.source import VideoClipSource, find_video_files, make_clip_id
-from prism.pipeline.errors import InputError
+from prism.pipeline.errors import InputError, plural
 
 log = logging.getLogger(__name__)
 
@@ -277,7 +277,7 @@ def entries_from(videos: dict[str, Path], labels: dict[str, BBPS]) -> tuple[list
         entries.append(VideoEntry(uuid, path, label))
     notes = []
     if from_folder:
-        notes.append(f"{len(from_folder)} video(s) not in {LABELS_FILE}, BBPS category taken from the folder "
+        notes.append(f"{plural(len(from_folder), 'video')} not in {LABELS_FILE}, BBPS category taken from the folder "
                      f"(no score): {', '.join(from_folder)}")
     return entries, notes
 
@@ -298,15 +298,23 @@ def select(entries: Sequence[VideoEntry], bbps: BBPSFilter | None = None,
         present = {e.uuid for e in kept}
         missing = [v for v in wanted if v not in present]
         if missing:
-            notes.append(f"{len(missing)} of the {len(wanted)} listed video(s) not found: {', '.join(missing)}")
+            notes.append(f"{len(missing)} of the {plural(len(wanted), 'listed video')} not found: {', '.join(missing)}")
         wanted_set = set(wanted)
         kept = [e for e in kept if e.uuid in wanted_set]
     dropped = 0
     if bbps is not None:
         dropped = sum(1 for e in kept if not bbps.keeps(e.bbps) and bbps.drops_for_lack_of_score(e.bbps))
+        before = len(kept)
         kept = [e for e in kept if bbps.keeps(e.bbps)]
+        # How many the filter left out, and why: otherwise "2 clips" gives no hint that the
+        # folder held more videos.
+        note = f"--bbps {bbps.text}: kept {len(kept)} of {plural(before, 'video')}"
+        other = before - len(kept) - dropped
+        if other:
+            note += f", left out {other} of other BBPS scores"
         if dropped:
-            notes.append(f"--bbps {bbps.text}: dropped {dropped} video(s) whose exact BBPS score is not known")
+            note += f", dropped {dropped} whose exact BBPS score is not known"
+        notes.append(note)
     return Selection(tuple(kept), tuple(notes), dropped)
 
 

@@ -38,7 +38,7 @@ from typing import Callable, Iterator, Sequence
 import numpy as np
 
 from prism.datasets.source import ClipSource, SourceFrame
-from prism.pipeline.errors import InputError, PrismError
+from prism.pipeline.errors import InputError, PrismError, plural
 from prism.pipeline.frames import Crop, FramePlan, center_square_crop, field_crop, plan_frames
 from prism.pipeline.interrupt import current as current_interrupt, deferred_interrupt
 from prism.pipeline.overlap import Background, BackgroundWriter, InlineWriter, Prefetch
@@ -215,7 +215,7 @@ def check_finite_depth(depth: np.ndarray, where: str | Path, index: int) -> None
     bad = np.argwhere(~finite)
     y, x = (int(v) for v in bad[0])
     raise InputError(where, f"frame {index}: depth is {float(depth[y, x])} at pixel ({x}, {y}) and "
-                            f"{len(bad) - 1} other(s); expected finite millimetres (0 where unknown)")
+                            f"{plural(len(bad) - 1, 'other pixel')}; expected finite millimetres (0 where unknown)")
 
 
 # ------------------------------------------------------------------------------ one clip
@@ -728,7 +728,7 @@ def run_ingest(sources: Sequence[ClipSource], store_path: str | Path, options: I
     ids = [s.clip_id for s in sources]
     duplicates = sorted({i for i in ids if ids.count(i) > 1})
     if duplicates:
-        raise InputError("clips", f"several sources have the clip id(s) {duplicates}")
+        raise InputError("clips", f"several sources have the clip {'id' if len(duplicates) == 1 else 'ids'} {duplicates}")
     chosen = select_shard(list(sources), shard, key=lambda s: s.clip_id)
     store = Store(store_path, "a")
     summary = IngestSummary()

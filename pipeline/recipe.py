@@ -32,6 +32,8 @@ import hashlib
 import json
 from typing import Any, Iterable, Mapping
 
+from prism.pipeline.errors import plural
+
 #: The recipe's ingest facts: key -> (where in the clip's attributes, the name in messages).
 _INGEST_FACTS = (
     ("n_frames", ("n_frames",), "frames"),
@@ -182,5 +184,5 @@ def changes_text(changes: Mapping[str, list[str]], shown: int = 1) -> str:
     ids = list(changes)
     text = "; ".join(f"clip {c}: " + "; ".join(changes[c]) for c in ids[:shown])
     if len(ids) > shown:
-        text += f" (and {len(ids) - shown} more clip(s) changed)"
+        text += f" (and {plural(len(ids) - shown, 'more clip')} changed)"
     return text

@@ -20,7 +20,7 @@ import numpy as np
 
 from prism.manifests.schema import SPLIT_NAMES, ClipEntry, Manifest, store_record
 from prism.manifests.splits import SPLITS
-from prism.pipeline.errors import InputError
+from prism.pipeline.errors import InputError, plural
 from prism.pipeline.paths import default_manifest_dir
 from prism.pipeline.store import Store
 from prism.pipeline.version import __version__
@@ -110,14 +110,14 @@ class SampleSummary:
         if self.intervals:
             out.append("intervals: " + ", ".join(f"{d} {'/'.join(map(str, ks))}" for d, ks in sorted(self.intervals.items())))
         per_split = ", ".join(
-            f"{s} {self.samples_per_split.get(s, 0)} ({self.clips_per_split.get(s, 0)} clips)" for s in SPLITS
+            f"{s} {self.samples_per_split.get(s, 0)} ({plural(self.clips_per_split.get(s, 0), 'clip')})" for s in SPLITS
         )
         out.append(f"samples per split: {per_split}; written: {self.split}")
         for dataset, rule in sorted(self.split_rules.items()):
             out.append(f"split of {dataset}: {rule}")
         for reason, count in sorted(self.skipped.items()):
             if count:
-                out.append(f"skipped {count} frames: {reason}")
+                out.append(f"skipped {plural(count, 'frame')}: {reason}")
         for clip_id, reason in sorted(self.skipped_clips.items()):
             out.append(f"skipped clip {clip_id}: {reason}")
         return out

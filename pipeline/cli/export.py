@@ -9,7 +9,7 @@ import typer
 from tqdm import tqdm
 
 from prism.pipeline.cli.app import app
-from prism.pipeline.errors import InputError
+from prism.pipeline.errors import InputError, plural
 from prism.pipeline.paths import default_store
 
 
@@ -48,4 +48,4 @@ def export(
             written = export_hdf5(store_path, out, ids, progress=bar.update)
         else:
             written = export_png(store_path, out, ids, progress=bar.update)
-    typer.echo(f"export: {len(ids)} clip(s), {total} frames -> {written}")
+    typer.echo(f"export: {plural(len(ids), 'clip')}, {plural(total, 'frame')} -> {written}")

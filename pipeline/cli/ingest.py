@@ -142,7 +142,7 @@ def ingest(
         if bar is not None:
             bar.close()  # before any error line, which would otherwise land on the bar's line
     seconds = time.perf_counter() - start
-    parts = [f"{summary.count('ingested')} ingested ({summary.frames} frames)",
+    parts = [f"{summary.count('ingested')} ingested ({plural(summary.frames, 'frame')})",
              f"{summary.count('skipped')} skipped (complete)"]
     if summary.count("stale"):
         parts.append(f"{summary.count('stale')} stale")

@@ -9,7 +9,7 @@ from typing import Optional
 import typer
 
 from prism.pipeline.cli.app import app
-from prism.pipeline.errors import InputError
+from prism.pipeline.errors import InputError, plural
 
 
 def _inspect_manifest(path: Path, as_json: bool) -> None:
@@ -41,7 +41,7 @@ def inspect(
 
         clip_id = resolve_clip_id(target, preview, "--preview")
         write_preview(target, clip_id, out, n_frames=frames)
-        typer.echo(f"wrote {out}: rows rgb, then the clip's maps and depth; {frames} frames of {clip_id}")
+        typer.echo(f"wrote {out}: rows rgb, then the clip's maps and depth; {plural(frames, 'frame')} of {clip_id}")
         return
     if target.is_dir() and (target / "zarr.json").is_file():
         from prism.pipeline.inspect import describe_store, format_table
@@ -50,8 +50,8 @@ def inspect(
         if as_json:
             typer.echo(json.dumps(info, indent=2))
         else:
-            typer.echo(f"{info['store']}: {info['schema']}, {info['complete']} complete clip(s) of "
-                       f"{len(info['clips'])}, {info['frames']} frames")
+            typer.echo(f"{info['store']}: {info['schema']}, {info['complete']} of {plural(len(info['clips']), 'clip')} "
+                       f"complete, {plural(info['frames'], 'frame')}")
             if info["clips"]:
                 typer.echo(format_table(info["clips"]))
         for problem in info["damaged"]:

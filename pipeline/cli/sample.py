@@ -9,6 +9,7 @@ import typer
 
 from prism.pipeline.cli.app import app, fail
 from prism.pipeline.cli.options import finite
+from prism.pipeline.errors import plural
 from prism.pipeline.paths import default_store
 
 
@@ -34,7 +35,10 @@ def sample(
         help="video: whole videos per split by a seeded hash; dataset: the dataset's own split (C3VD, SegCol); "
         "prism: the paper's sequential frame-level Hyper-Kvasir split (leaks across splits).",
     ),
-    out: Optional[Path] = typer.Option(None, "--out", help="Manifest file (default: <data dir>/manifests/<dataset>_<interval>_<split>.json)."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Manifest file (default: <data dir>/manifests/"
+                                       "<datasets>_k<interval>_<split>.json, <datasets> being the --dataset "
+                                       "names or `all`: all_k10_train.json; the --scheme when not video, and "
+                                       "frames or sequence for those kinds, before the split)."),
     kind: str = typer.Option("triplets", "--kind", help="triplets, frames (single frames) or sequence (every frame in order)."),
     modalities: str = typer.Option("rgb,edge,lum", "--modalities", help="Store arrays the run needs, comma separated."),
     max_frames: Optional[int] = typer.Option(None, "--max-frames", min=1, help="Use only the first M frames of each clip."),
@@ -77,4 +81,5 @@ def sample(
         fail(f"no samples for --split {split} with these options; nothing written")
     path = out or default_manifest_path(options)
     saved = result.manifest.save(path)
-    typer.echo(f"wrote {len(saved.samples)} {kind} samples of {len(saved.clips)} clips to {path}")
+    noun = {"triplets": "triplet", "frames": "frame", "sequence": "sequence frame"}[kind]
+    typer.echo(f"wrote {plural(len(saved.samples), noun)} of {plural(len(saved.clips), 'clip')} to {path}")

@@ -11,7 +11,7 @@ from tqdm import tqdm
 
 from prism.pipeline.cli.app import app
 from prism.pipeline.cli.options import finite
-from prism.pipeline.errors import InputError
+from prism.pipeline.errors import InputError, plural
 from prism.pipeline.paths import default_store
 
 if TYPE_CHECKING:  # the samplers and the store (Zarr) load when the command runs, not for --help
@@ -40,7 +40,7 @@ def format_motion_table(rows: Sequence[ClipMotion], intervals: Sequence[int]) ->
         table.append([""] * len(header))
         for dataset, per_k in summary.items():
             n = max((s["clips"] for s in per_k.values()), default=0)
-            table.append([f"[{dataset}]", f"{n} clips", ""] + [_cell(per_k.get(k)) for k in intervals])
+            table.append([f"[{dataset}]", plural(n, "clip"), ""] + [_cell(per_k.get(k)) for k in intervals])
     widths = [max(len(r[i]) for r in table) for i in range(len(header))]
     lines = ["  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(r, widths))).rstrip() for r in table]
     lines.append("median motion in pixels of the stored image; * = flow unreliable (a lower bound), lost = most pixels left the view; [dataset] = median over its clips")
@@ -84,7 +84,7 @@ def stats(
     else:
         typer.echo(format_motion_table(rows, options.intervals))
         computed = sum(r.computed for r in rows)
-        typer.echo(f"stats: {len(rows)} clips, {computed} measured, {len(rows) - computed} already current")
+        typer.echo(f"stats: {plural(len(rows), 'clip')}, {computed} measured, {len(rows) - computed} already current")
     if plot is not None:
         plot_motion(summary, plot, target=target_motion)
         if not json_output:

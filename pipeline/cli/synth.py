@@ -9,6 +9,7 @@ from tqdm import tqdm
 
 from prism.pipeline.cli.app import app, resolve_workers
 from prism.pipeline.cli.options import finite
+from prism.pipeline.errors import plural
 
 #: `prism.datasets.synthetic.writers.LAYOUTS` (a test keeps them equal), named here so that
 #: `--help` does not load the renderer and the dataset adapters behind it.
@@ -58,7 +59,8 @@ def synth(
 
 def _print_summary(summary) -> None:
     w, h = summary.size
-    typer.echo(f"wrote {len(summary.clips)} {summary.layout} clips, {summary.frames} frames at {w}x{h}, "
+    clips = plural(len(summary.clips), f"{summary.layout} clip")
+    typer.echo(f"wrote {clips}, {plural(summary.frames, 'frame')} at {w}x{h}, "
                f"{summary.speed_mm_per_frame:g} mm/frame, seed {summary.seed}, to {summary.root}")
     width = max(len(c.path) for c in summary.clips)
     for clip in summary.clips:

@@ -66,7 +66,19 @@ def test_bbps_filter_keeps_exactly_the_expected_videos(synthetic_labels, text, k
     assert {e.uuid for e in selection.kept} == {uuids[k] for k in kept_roles}
     assert selection.dropped_no_score == dropped
     if dropped:
-        assert any(f"dropped {dropped} video(s) whose exact BBPS score is not known" in n for n in selection.notes)
+        assert selection.notes[-1].endswith(f", dropped {dropped} whose exact BBPS score is not known")
+
+
+@pytest.mark.parametrize("text, note", [
+    ("2-3", "--bbps 2-3: kept 5 of 9 videos, left out 4 of other BBPS scores"),
+    ("2", "--bbps 2: kept 1 of 9 videos, left out 5 of other BBPS scores, dropped 3 whose exact BBPS score "
+          "is not known"),
+    ("0-3", "--bbps 0-3: kept 9 of 9 videos"),
+])
+def test_bbps_filter_says_how_many_videos_it_kept_and_left_out(synthetic_labels, text, note):
+    path, videos, _ = synthetic_labels
+    entries, _ = entries_from(videos, read_labels(path))
+    assert select(entries, parse_bbps_filter(text)).notes == (note,)
 
 
 @pytest.mark.parametrize("text", ["4", "3-2", "x", "", "2-", "-1", "2,,3", "0-4"])
@@ -143,4 +155,4 @@ def test_real_videos_paper_gives_exactly_the_31(shared_data):
     selection = select(entries, None, read_video_ids("paper"))
     assert {e.uuid for e in selection.kept} == paper
     both = select(entries, parse_bbps_filter("2-3"), read_video_ids("paper"))
-    assert {e.uuid for e in both.kept} == paper and not both.notes
+    assert {e.uuid for e in both.kept} == paper and both.notes == ("--bbps 2-3: kept 31 of 31 videos",)

@@ -88,7 +88,7 @@ def test_a_clip_reingested_at_another_size_is_refused_by_train_and_flagged_by_in
     store, manifest, ids = built
     _ingest(hk_raw, store, "--overwrite", "--size", 24)
     line = _train_refusal(manifest, tmp_path)
-    assert f"clip {ids[0]}: size 32x32 -> 24x24" in line and "(and 1 more clip(s) changed)" in line
+    assert f"clip {ids[0]}: size 32x32 -> 24x24" in line and "(and 1 more clip changed)" in line
     assert "run `prism-data sample` again" in line
     table, error = _inspect_refusal(manifest)
     assert f"clip {ids[0]}: size 32x32 -> 24x24" in error

@@ -30,9 +30,18 @@ def test_sample_writes_the_default_manifest_and_a_summary(data_dir: Path):
     path = data_dir / "manifests" / "c3vd_k10_dataset_test.json"
     manifest = load_manifest(path)
     assert set(manifest.clips) == {"c3vd_cecum_t4_b"} and len(manifest.samples) == 20
-    assert "samples per split: train 10 (1 clips), val 0 (0 clips), test 20 (1 clips)" in result.output
-    assert f"wrote 20 triplets samples of 1 clips to {path}" in result.output
+    assert "samples per split: train 10 (1 clip), val 0 (0 clips), test 20 (1 clip)" in result.output
+    assert f"wrote 20 triplets of 1 clip to {path}" in result.output
     assert manifest.created_with["command"] == "prism-data sample"
+
+
+def test_sample_without_dataset_writes_the_all_name_its_help_gives(data_dir: Path):
+    shown = " ".join(runner.invoke(app, ["sample", "--help"], env={"COLUMNS": "200"}).stdout.split())
+    assert "<datasets>_k<interval>_<split>.json, <datasets> being the --dataset names or `all`: all_k10_train.json" in shown
+    result = runner.invoke(app, ["sample", "--interval", "10"])
+    assert result.exit_code == 0, result.output
+    path = data_dir / "manifests" / "all_k10_train.json"
+    assert path.is_file() and result.output.splitlines()[-1].endswith(f" to {path}")
 
 
 def test_sample_twice_gives_the_same_bytes(data_dir: Path, tmp_path: Path):
@@ -71,7 +80,8 @@ def test_stats_stores_prints_and_plots_motion(tmp_path: Path):
     assert header.split() == ["clip", "dataset", "frames", "k=1", "k=2", "k=5", "k=10", "k=20", "k=30"]
     fast = next(line for line in lines if line.startswith("fast "))
     assert fast.split()[-1] == "-"  # 24 frames: no interval 30
-    assert "2 measured" in table.output and (tmp_path / "motion.png").is_file()
+    assert "stats: 2 clips, 2 measured, 0 already current" in lines and (tmp_path / "motion.png").is_file()
+    assert next(line for line in lines if line.startswith("[fast]")).split()[:3] == ["[fast]", "1", "clip"]
     assert Store(tmp_path / "s.zarr").clip("fast").attrs["motion"]["intervals"]["5"]["median"] == pytest.approx(10, rel=0.05)
     doc = json.loads(runner.invoke(app, args + ["--json"]).output)
     assert doc["clips"]["slow"]["motion"]["intervals"]["10"]["median"] == pytest.approx(5, rel=0.05)

@@ -51,6 +51,12 @@ def test_c3vd_default_size_is_half_the_real_frame():
     assert clip.request.size == (675, 540) and clip.request.n_frames == 20
 
 
+def test_summary_of_one_clip_says_clip(tmp_path):
+    result = invoke("c3vd", str(tmp_path), "--clips", "1", "--frames", "1", "--size", "32x24")
+    assert result.exit_code == 0, result.stderr
+    assert result.stdout.startswith("wrote 1 c3vd clip, 1 frame at 32x24, ")
+
+
 def test_summary_names_every_clip_and_file(tmp_path):
     result = invoke("endomapper", str(tmp_path), "--clips", "2", "--frames", "2", "--size", "64x48",
                     "--speed", "1.5", "--seed", "3")

@@ -110,7 +110,10 @@ def test_exact_score_filter_keeps_known_scores_and_says_how_many_it_dropped(raw,
     result = ingest("hyperkvasir", "--root", raw / "hk", "--out", out, "--size", 32, "--bbps", "2", "--workers", 1)
     assert result.exit_code == 0, result.stderr
     # Clips 0-3 are: BBPS 2-3 score 2, 0-1, cecum (2-3 in Finding 2, no score), 2-3 from the folder.
-    assert "--bbps 2: dropped 2 video(s) whose exact BBPS score is not known" in result.stderr
+    assert ("note: --bbps 2: kept 1 of 4 videos, left out 1 of other BBPS scores, dropped 2 whose exact BBPS score "
+            "is not known") in result.stderr.splitlines()
+    assert result.stdout.startswith(f"ingest hyperkvasir: 1 clip from {raw / 'hk'} into {out}\n")
+    assert "ingest hyperkvasir: 1 clip: 1 ingested (8 frames), 0 skipped (complete) in " in result.stdout
     (clip,) = Store(out).clips()
     assert clip.attrs["bbps"] == {"category": "2-3", "score": 2, "source": "labels"}
 
@@ -173,7 +176,7 @@ def test_a_clip_with_damaged_metadata_is_named_by_readers_and_rewritten_by_a_rer
     (damaged / "zarr.json").write_text("{oops")
     listed = runner.invoke(app, ["inspect", str(out)])
     # The listing goes on: the damaged clip is a row of its own and the one error line names it.
-    assert listed.exit_code == 1 and "3 complete clip(s) of 4" in listed.stdout
+    assert listed.exit_code == 1 and "3 of 4 clips complete" in listed.stdout
     assert f"{damaged.name}  " in listed.stdout and "damaged" in listed.stdout
     error = assert_one_error_line(listed, (str(damaged / "zarr.json"), "not a readable Zarr group"))
     assert "rerun the ingest" in error
@@ -357,7 +360,7 @@ def test_inspect_prints_a_table_and_json(hk_store):
     table = runner.invoke(app, ["inspect", str(hk_store)])
     assert table.exit_code == 0
     lines = table.stdout.splitlines()
-    assert "4 complete clip(s) of 4, 32 frames" in lines[0]
+    assert "4 of 4 clips complete, 32 frames" in lines[0]
     assert lines[1].split() == ["clip", "dataset", "frames", "size", "fps", "BBPS", "split", "arrays", "status"]
     assert any("2-3 (2)" in line and "frame_index,rgb,valid" in line and line.endswith("complete") for line in lines)
     info = json.loads(runner.invoke(app, ["inspect", str(hk_store), "--json"]).stdout)
@@ -375,6 +378,9 @@ def test_export_hdf5_and_png_hold_the_same_frames(hk_store, tmp_path):
     assert runner.invoke(app, ["export", "--store", str(hk_store), "--format", "hdf5", "--out", str(h5)]).exit_code == 0
     png = tmp_path / "png"
     assert runner.invoke(app, ["export", "--store", str(hk_store), "--format", "png", "--out", str(png)]).exit_code == 0
+    one = runner.invoke(app, ["export", "--store", str(hk_store), "--format", "png", "--out", str(tmp_path / "one"),
+                              "--clip", Store(hk_store).clip_ids()[0]])
+    assert one.exit_code == 0 and one.stdout.splitlines()[-1] == f"export: 1 clip, 8 frames -> {tmp_path / 'one'}"
     store = Store(hk_store)
     with h5py.File(h5, "r") as f:
         assert f.attrs["schema"] == "prism-store/1" and f.attrs["store_fingerprint"] == store.fingerprint()

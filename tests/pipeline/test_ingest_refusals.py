@@ -182,7 +182,7 @@ class GroundTruthClip(ClipSource):
 
 
 @pytest.mark.parametrize("bad, value, expect", [
-    ("depth", float("nan"), "frame 1: depth is nan at pixel (5, 7) and 0 other(s); expected finite millimetres"),
+    ("depth", float("nan"), "frame 1: depth is nan at pixel (5, 7) and 0 other pixels; expected finite millimetres"),
     ("depth", float("inf"), "frame 1: depth is inf at pixel (5, 7)"),
     ("pose", float("nan"), "frame 1: the pose holds nan; expected a finite camera-to-world 4x4 matrix"),
     ("pose", float("-inf"), "frame 1: the pose holds -inf"),
