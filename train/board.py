@@ -5,11 +5,14 @@
                                                and a colour-mapped disparity image
                                                (stage<N>/disparity) every `image_every` steps
 
-Written by the main process only. Without the package the run goes on and says so once.
+Written by the main process only. Without the package the run goes on: prism-train given
+`--tensorboard` prints one warning line naming the extra (`tensorboard_missing`); the default
+(on) says so at info level only.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import logging
 from pathlib import Path
 from typing import Any
@@ -22,6 +25,10 @@ from torch import Tensor, nn
 from prism.train.data import Batch
 
 log = logging.getLogger(__name__)
+
+#: Why no events are written without the optional package, and how to get it.
+MISSING = ("the tensorboard package is not installed, so no TensorBoard events are written "
+           "(pip install 'prism-endo[tensorboard]')")
 
 #: Record fields that are positions, not measurements.
 _NOT_SCALARS = ("kind", "stage", "epoch", "step", "metric")
@@ -88,6 +95,11 @@ class Board:
         self.writer.close()
 
 
+def tensorboard_missing() -> bool:
+    """True when the `tensorboard` package (the `prism-endo[tensorboard]` extra) is not installed."""
+    return importlib.util.find_spec("tensorboard") is None
+
+
 def open_board(out: Path, enabled: bool, image_every: int) -> Board | None:
     """A Board writing under `out`/tensorboard, or None when disabled or the package is absent."""
     if not enabled:
@@ -95,7 +107,6 @@ def open_board(out: Path, enabled: bool, image_every: int) -> Board | None:
     try:
         from torch.utils.tensorboard import SummaryWriter
     except ImportError:  # the optional `tensorboard` extra is not installed
-        log.info("TensorBoard events not written: the tensorboard package is not installed "
-                 "(pip install 'prism-endo[tensorboard]')")
+        log.info("TensorBoard events not written: %s", MISSING)
         return None
     return Board(SummaryWriter(log_dir=str(Path(out) / "tensorboard")), image_every)

@@ -91,6 +91,34 @@ def stages_of(config: TrainConfig) -> list[str]:
     return {"all": ["2", "3"], "1": ["1"], "2": ["2"], "3": ["3"]}[config.run.stage]
 
 
+def planned_steps(config: TrainConfig, n_samples: int, world: int = 1) -> dict[str, int]:
+    """The optimiser steps each stage of the run takes in full, in the run's stage order.
+
+    A stage runs `optim.epochs` epochs of a rank's share of the `n_samples` (every world-th),
+    in batches of `optim.batch_size`; training drops a last partial batch, except when the
+    share is smaller than one batch (then it is that one batch). `optim.max_steps` caps each
+    stage. For the progress bar's total: an estimate only where a stage is interrupted.
+    """
+    per_rank = -(-n_samples // world)  # rank 0's share, the largest
+    batch = config.optim.batch_size
+    batches = per_rank // batch if per_rank >= batch else min(per_rank, 1)
+    steps = config.optim.epochs * batches
+    if config.optim.max_steps:
+        steps = min(steps, config.optim.max_steps)
+    return {stage: steps for stage in stages_of(config)}
+
+
+def steps_done(planned: dict[str, int], payload: dict[str, Any] | None) -> dict[str, int]:
+    """The steps of `planned` a resumed run has behind it: every stage before the one its
+    last.pt `payload` holds in full, and that stage's `step`; none for a new run."""
+    if payload is None:
+        return {}
+    done = {stage: steps for stage, steps in planned.items() if _stage_rank(stage) < _stage_rank(payload["stage"])}
+    if payload["stage"] in planned:
+        done[payload["stage"]] = int(payload["step"])
+    return done
+
+
 def epoch_order(n_samples: int, seed: int, stage: str, epoch: int, rank: int = 0, world: int = 1) -> list[int]:
     """The sample order of one epoch: seeded by (seed, stage, epoch); rank r takes every world-th."""
     generator = torch.Generator().manual_seed(seed * 1_000_003 + int(stage) * 10_007 + epoch)

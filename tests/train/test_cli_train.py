@@ -37,7 +37,7 @@ def test_one_step_run_writes_config_metrics_and_the_stage_checkpoint(store, tmp_
                     "--device", "cpu", "--out", out, "--flip", "--no-colour-jitter", "--no-tensorboard",
                     "--image-every", 7)
     assert result.exit_code == 0, result.output
-    assert "stage 2: 1 steps" in result.stdout
+    assert "stage 2: 1 step;" in result.stdout
     warnings = [line for line in result.stderr.splitlines() if line.startswith("warning:")]
     assert len(warnings) == 1 and "random weights" in warnings[0] and "--init monodepth2:FOLDER" in warnings[0]
     config = from_dict(yaml.safe_load((out / "config.yaml").read_text()))
@@ -52,6 +52,24 @@ def test_one_step_run_writes_config_metrics_and_the_stage_checkpoint(store, tmp_
     payload = load_checkpoint(out / "stage2.pt")
     assert payload["step"] == 1 and from_dict(payload["config"]) == config
     assert not (out / "init.pt").exists()  # written only with --save-init
+
+
+def test_the_progress_bar_counts_to_the_planned_steps_and_tensorboard_asked_for_but_absent_is_one_warning(
+        store, tmp_path: Path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "tensorboard", None)  # not installed: find_spec says None
+    manifest = make_manifest(store, tmp_path / "m.json")
+    out = tmp_path / "run"
+    result = invoke("--manifest", manifest.path, "--preset", "dl", "--max-steps", 2, "--workers", 0,
+                    "--device", "cpu", "--out", out, "--tensorboard")
+    assert result.exit_code == 0, result.output
+    # 4 samples, batches of 12: one batch per epoch, 20 epochs, --max-steps 2: a total of 2.
+    assert "| 2/2 [" in result.stderr and "/?" not in result.stderr
+    warnings = [line for line in result.stderr.splitlines() if "warning:" in line and "random weights" not in line]
+    assert warnings == ["warning: --tensorboard: the tensorboard package is not installed, so no TensorBoard "
+                        "events are written (pip install 'prism-endo[tensorboard]')"]
+    assert not (out / "tensorboard").exists()
 
 
 def test_a_manifest_without_the_presets_map_fails_before_training(store, tmp_path: Path):

@@ -76,7 +76,7 @@ def test_with_the_record_training_goes_on_with_one_warning_line(store: Path, tmp
     warnings = [line for line in result.stderr.splitlines() if "official test split" in line]
     assert len(warnings) == 1 and warnings[0].startswith(f"warning: {manifest}: the train manifest holds 1 clip")
     assert "'c3vd_cecum_t4_b'" in warnings[0] and "--allow-test-clips-in-train record" in warnings[0]
-    assert "stage 2: 1 steps" in result.stdout
+    assert "stage 2: 1 step;" in result.stdout
     expected = {"train": ["c3vd_cecum_t4_b"], "allowed_by": "prism-data sample --allow-test-clips-in-train"}
     assert yaml.safe_load((out / "config.yaml").read_text())["record"]["official_test_clips"] == expected
     assert load_checkpoint(out / "stage2.pt")["record"]["official_test_clips"] == expected

@@ -31,7 +31,7 @@ from tqdm import tqdm
 
 from prism.pipeline.cli.app import PrismCommand
 from prism.pipeline.cli.options import finite
-from prism.pipeline.errors import InputError
+from prism.pipeline.errors import InputError, plural
 from prism.train.devices import resolve_device
 from prism.train.config import TrainConfig, load_yaml, merge
 from prism.train.presets import PRESETS, preset_config
@@ -173,7 +173,7 @@ def _train(manifest, preset, config_file, stage, out, resume, overwrite, init, v
     from prism.manifests.official import check_test_clips, record_of_test_clips, warning_for_test_clips
     from prism.manifests.schema import load_manifest
     from prism.train.init import random_init_warning
-    from prism.train.loop import Trainer, TrainingError, stages_of
+    from prism.train.loop import Trainer, TrainingError, planned_steps, stages_of, steps_done
 
     options = {
         "data": {"val_manifest": str(val_manifest) if val_manifest else None, "size": size, "workers": workers,
@@ -217,10 +217,20 @@ def _train(manifest, preset, config_file, stage, out, resume, overwrite, init, v
     for role, (used, clips) in test_clips.items():
         if clips and trainer.dist.is_main:
             typer.echo(f"warning: {warning_for_test_clips(used, clips, role)}", err=True)
+    if tensorboard and trainer.dist.is_main:  # asked for by name: say why nothing is written
+        from prism.train import board
+
+        if board.tensorboard_missing():
+            typer.echo(f"warning: --tensorboard: {board.MISSING}", err=True)
     # Opened only now and always closed: an error line must not land on a live progress bar.
     # Under torchrun only rank 0 reports (every rank trains).
     is_main = trainer.dist.is_main
-    bar = tqdm(unit="step", desc=f"train {config.run.preset}", total=None, disable=not is_main)
+    # The total is every planned stage's steps (epochs x batches, --max-steps capping each), so
+    # the bar has an ETA; a resumed run starts at the steps its last.pt has behind it.
+    planned = planned_steps(config, len(train_manifest.samples), trainer.dist.world)
+    seen.update(steps_done(planned, trainer.resume_state() if resume else None))
+    bar = tqdm(unit="step", desc=f"train {config.run.preset}", total=sum(planned.values()),
+               initial=sum(seen.values()), disable=not is_main)
     try:
         summary = trainer.run(resume=resume, init=init)
     except TrainingError as exc:
@@ -234,7 +244,7 @@ def _train(manifest, preset, config_file, stage, out, resume, overwrite, init, v
         return
     for stage_name, result in summary["stages"].items():
         losses = ", ".join(f"{k} {v:.4f}" for k, v in sorted(result.get("losses", {}).items()))
-        typer.echo(f"stage {stage_name}: {result['steps']} steps; {losses}")
+        typer.echo(f"stage {stage_name}: {plural(result['steps'], 'step')}; {losses}")
     if summary.get("interrupted"):
         typer.echo(f"interrupted: state saved to {Path(config.run.out) / 'last.pt'}; continue with --resume")
         raise typer.Exit(130)
