@@ -20,7 +20,7 @@ import os
 from typing import NoReturn
 
 import typer
-from typer.core import TyperCommand, TyperGroup, TyperOption
+from typer.core import TyperArgument, TyperCommand, TyperGroup, TyperOption
 
 from prism.pipeline.errors import InputError, PrismError
 
@@ -94,12 +94,19 @@ COMMAND_ORDER = ("synth", "ingest", "maps", "stats", "sample", "inspect", "expor
                  "predict", "run", "depth", "traj", "compare")
 
 
+def _no_type(ctx) -> None:  # noqa: ARG001  (typer's signature)
+    """An argument's type display, switched off (see _OneLineErrors)."""
+    return None
+
+
 class _OneLineErrors:
     """Bad input and refused file operations as one `error:` line; bugs keep their traceback.
 
     `--help` shows no value-type column: typer >= 0.20 marks every option `<bool>`, `<str>`,
     `<path>` there (flags included), which only repeats what each option's help says and takes
-    a third of the table's width. An empty metavar hides it; ranges (`[x>=1]`) still show.
+    a third of the table's width. An empty metavar hides it on an option (ranges such as
+    `[x>=1]` still show); an argument, whose metavar names it in the usage line, has its type
+    display switched off instead, unless it lists the argument's choices.
     """
 
     def get_params(self, ctx):
@@ -107,6 +114,8 @@ class _OneLineErrors:
         for param in params:
             if isinstance(param, TyperOption) and param.metavar is None:
                 param.metavar = ""
+            elif isinstance(param, TyperArgument) and not getattr(param.type_descriptor, "is_choice", False):
+                param.display_type_rich = _no_type
         return params
 
     def make_context(self, info_name, args, parent=None, **extra):

@@ -13,8 +13,8 @@ from prism.train.cli.eval import app as eval_app
 from prism.train.cli.train import app as train_app
 
 runner = CliRunner()
-#: What typer >= 0.20 prints in front of each option's help: `<bool>` even for flags.
-TYPE_MARKER = re.compile(r"<(bool|str|int|float|path)>")
+#: What typer >= 0.20 prints in front of each option's and argument's help: `<bool>` even for flags.
+TYPE_MARKER = re.compile(r"<(bool|str|int|float|path|list\[\w+\])>", re.IGNORECASE)
 DATA_COMMANDS = ["synth", "ingest", "maps", "stats", "sample", "inspect", "export"]
 EVAL_COMMANDS = ["predict", "run", "depth", "traj", "compare"]
 
@@ -35,8 +35,12 @@ def _listed_commands(text: str) -> list[str]:
                                        (train_app, [])],
                          ids=lambda a: " ".join(a) if isinstance(a, list) else None)
 def test_help_shows_no_value_type_marker_column(app, args):
-    options = _help(app, *args).split("─ Options ─")[1]
-    assert "--help" in options and not TYPE_MARKER.search(options), options
+    text = _help(app, *args)
+    assert "--help" in text.split("─ Options ─")[1] and not TYPE_MARKER.search(text), text
+
+
+def test_an_arguments_choices_still_show():
+    assert "<hyperkvasir|c3vd|segcol|endomapper|videos>" in _help(data_app, "ingest")
 
 
 def test_prism_data_lists_its_commands_in_the_order_they_are_run_and_names_export():
