@@ -77,22 +77,49 @@ def _step_child(spec: dict[str, Any], queue) -> None:
 
 
 def _measure_step(preset: str, mode: str, batch: int, size: int, steps: int, warmup: int, device: str,
-                  threads: int | None) -> dict[str, Any]:
+                  threads: int | None, channels_last: bool | None = None, compile_backend: str | None = None,
+                  ddp: bool = False) -> dict[str, Any]:
+    """Samples/s of the trainer's step for one configuration, warm-up steps excluded.
+
+    Args:
+        mode: "{eager,compiled}-{fp32,bf16}" (bf16: autocast, as `run.precision: bf16`).
+        channels_last: the networks' memory format; None = as the loop does (on CUDA only).
+        compile_backend: torch.compile's backend (None: inductor, as the loop); "eager" traces
+            with Dynamo only (the CPU test, where inductor's code generation takes minutes).
+        ddp: wrap the task in DistributedDataParallel as the loop does under torchrun; the
+            process group is made from torchrun's environment.
+    Returns:
+        samples_per_s, step_s, warmup_s and peak_bytes (CUDA: max_memory_allocated over the timed
+        steps; CPU: the process's peak RSS, torch itself included).
+    """
     from prism.train.presets import preset_config
     from prism.train.task import DepthPoseTask
 
     if threads:
         torch.set_num_threads(threads)
     dev = torch.device(device)
+    if ddp:
+        import torch.distributed as dist
+
+        if dev.type == "cuda":
+            dev = torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
+            torch.cuda.set_device(dev)
+        if not dist.is_initialized():
+            dist.init_process_group("nccl" if dev.type == "cuda" else "gloo")
     compiled, precision = mode.split("-")
     stage = "3" if preset == "prism" else "2"
     config = preset_config(preset)
     torch.manual_seed(0)
     task = DepthPoseTask(config, stage).to(dev)
-    if dev.type == "cuda":
-        task = task.to(memory_format=torch.channels_last)  # as the loop does on CUDA
-    model = torch.compile(task) if compiled == "compiled" else task
+    if channels_last if channels_last is not None else dev.type == "cuda":  # the loop: on CUDA
+        task = task.to(memory_format=torch.channels_last)
+    model = task
+    if ddp:
+        model = torch.nn.parallel.DistributedDataParallel(task, device_ids=[dev.index] if dev.type == "cuda" else None)
+    if compiled == "compiled":
+        model = torch.compile(model, **({"backend": compile_backend} if compile_backend else {}))
     optimizer = torch.optim.Adam(list(task.trainable_parameters()), lr=1e-4, foreach=True)
+    params = [p for group in optimizer.param_groups for p in group["params"]]
     generators = (torch.Generator(device=dev if dev.type == "cuda" else "cpu").manual_seed(17),
                   torch.Generator().manual_seed(29))
     data = _synthetic_batch(batch, size, task.required_maps, dev)
@@ -100,13 +127,17 @@ def _measure_step(preset: str, mode: str, batch: int, size: int, steps: int, war
     autocast = precision == "bf16"
 
     def step() -> None:
+        # prism.train.loop's step: forward under autocast, backward, the gradients' norm, one
+        # sync on the finiteness of loss and norm, Adam.
         with torch.autocast(dev.type, dtype=torch.bfloat16, enabled=autocast):
             out = model(data, *generators)
         loss = out["loss"]
-        if not bool(torch.isfinite(loss)):  # the loop's one sync per step
-            raise RuntimeError("non-finite loss in the benchmark")
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
+        grads = [p.grad for p in params if p.grad is not None]
+        norm = torch.nn.utils.get_total_norm(grads) if grads else torch.zeros((), device=loss.device)
+        if not bool(torch.isfinite(loss.detach()) & torch.isfinite(norm)):
+            raise RuntimeError("non-finite loss or gradients in the benchmark")
         optimizer.step()
 
     def sync() -> None:
@@ -131,7 +162,7 @@ def _measure_step(preset: str, mode: str, batch: int, size: int, steps: int, war
         from _memory import peak_rss_bytes
 
         peak = peak_rss_bytes()  # this process's own: ru_maxrss would include the parent's
-    return {"preset": preset, "mode": mode, "device": device, "samples_per_s": batch * steps / elapsed,
+    return {"preset": preset, "mode": mode, "device": str(dev), "samples_per_s": batch * steps / elapsed,
             "step_s": elapsed / steps, "warmup_s": warmup_s, "peak_bytes": peak}
 
 
@@ -158,9 +189,9 @@ def bench_steps(args) -> list[dict[str, Any]]:
 # --- the loaders ----------------------------------------------------------------------------------
 
 
-def make_frames(root: Path, n_clips: int, n_frames: int, size: int, seed: int):
-    """A store of Hyper-Kvasir-like frames with edge and lum maps, its triplet manifest, and the
-    same frames as one JPEG file per frame (the Monodepth2 layout)."""
+def make_frames(root: Path, n_clips: int, n_frames: int, size: int, seed: int, jpeg: bool = True):
+    """A store of Hyper-Kvasir-like frames with edge and lum maps, its triplet manifest, and (with
+    `jpeg`) the same frames as one JPEG file per frame (the Monodepth2 layout)."""
     from _frames import bench_source
 
     from prism.manifests.schema import ClipEntry, Manifest, save_manifest, store_record
@@ -177,19 +208,21 @@ def make_frames(root: Path, n_clips: int, n_frames: int, size: int, seed: int):
         arrays = {name: writer.frame_array(name, shape, np.uint8)
                   for name, shape in (("rgb", (size, size, 3)), ("edge", (size, size)), ("lum", (size, size)))}
         folder = root / "jpeg" / clip_id
-        folder.mkdir(parents=True)
+        if jpeg:
+            folder.mkdir(parents=True)
         for i, frame in enumerate(bench_source(request)):
             rgb = frame.rgb
             grey = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
             arrays["rgb"].append(rgb)
             arrays["edge"].append(cv2.Canny(grey, 30, 90))
             arrays["lum"].append(cv2.GaussianBlur(grey, (0, 0), 3))
-            Image.fromarray(rgb).save(folder / f"{i:06d}.jpg", quality=95)
+            if jpeg:
+                Image.fromarray(rgb).save(folder / f"{i:06d}.jpg", quality=95)
         writer.static_array("valid", np.ones((size, size), np.uint8))
         writer.finish()
         clips[clip_id] = ClipEntry("synthetic", n_frames, tuple(tuple(r) for r in K.tolist()), 25.0)
         samples += [(clip_id, t) for t in range(1, n_frames - 1)]
-        jpeg_samples += [(folder, t) for t in range(1, n_frames - 1)]
+        jpeg_samples += [(folder, t) for t in range(1, n_frames - 1)] if jpeg else []
     manifest = Manifest(kind="triplets", store_path=store.path.resolve(), **store_record(store, store.clip_ids(), ("rgb", "edge", "lum")),
                         frame_offsets=(-1, 0, 1), modalities=("rgb", "edge", "lum"), split="train", clips=clips,
                         samples=tuple(samples), created_with={"version": "bench", "command": "train_step", "options": {}})
