@@ -2,7 +2,7 @@
 and DDP on one GPU, printed as one table and written as JSON.
 
     bash bench/gpu.sh                    # a machine with a GPU: these defaults, < 8 min on one H100
-    python bench/gpu.py [--device auto|cuda|cpu] [--json FILE] [--budget-s 450] [--workers N]
+    python bench/gpu.py [--device auto|cuda|cpu] [--json FILE] [--budget-s 420] [--workers N]
                         [--only step,loader,maps,ddp,compile] [--presets baseline,dlpe,prism]
     python bench/gpu.py --tiny           # CPU, batch 2 at 64 px, 1-2 steps each (the test runs it)
 
@@ -494,8 +494,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     parser.add_argument("--device", default=None, help="auto (default), cuda, cuda:N or cpu; --tiny: cpu")
     parser.add_argument("--json", type=Path, default=None,
                         help="where the JSON goes (default $OUT/gpu.json where $OUT is set, else bench/gpu-results.json)")
-    parser.add_argument("--budget-s", type=float, default=450.0,
-                        help="wall seconds for every section together (default 450: 7.5 min)")
+    parser.add_argument("--budget-s", type=float, default=420.0,
+                        help="wall seconds for every section together (default 420: 7 min, inside gpu.sh's 8)")
     parser.add_argument("--only", default=",".join(SECTIONS), help=f"sections to run (default all: {','.join(SECTIONS)})")
     parser.add_argument("--presets", default=None,
                         help="step presets (prism: the stage-3 step); default baseline,dlpe,prism (--tiny: dlpe,prism: "
