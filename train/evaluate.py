@@ -532,7 +532,8 @@ def evaluate(
     if len(lacking) == len(specs):
         raise InputError(
             store.path,
-            f"no ground truth (depth or pose) in clip(s) {', '.join(lacking[:5])}; nothing to evaluate "
+            f"no ground truth (depth or pose) in {'clip' if len(lacking) == 1 else 'clips'} "
+            f"{', '.join(lacking[:5])}; nothing to evaluate "
             "(`prism-eval predict` runs a model on data without ground truth)",
         )
     clips = []

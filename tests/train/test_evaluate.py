@@ -32,6 +32,15 @@ def specs_of(store: Store) -> list[ClipSpec]:
     return [ClipSpec(c, tuple(range(store.clip(c).n_frames))) for c in store.clip_ids()]
 
 
+@pytest.mark.parametrize("n_clips, named", [(1, "clip clip0"), (2, "clips clip0, clip1")])
+def test_clips_without_any_ground_truth_are_refused_by_name(tmp_path, n_clips, named):
+    from tests.train.fixtures import make_store
+
+    bare = make_store(tmp_path / "bare.zarr", n_clips=n_clips, n_frames=4, with_gt=False)
+    with pytest.raises(InputError, match=rf"no ground truth \(depth or pose\) in {named}; nothing to evaluate"):
+        evaluate(bare, specs_of(bare), OraclePredictor(bare), EvalOptions())
+
+
 DEPTH_ERRORS = ("abs_rel", "sq_rel", "rmse", "rmse_log", "mae", "medae")
 
 
