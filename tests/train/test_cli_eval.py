@@ -308,8 +308,8 @@ def test_traj_warns_about_repeated_timestamps_and_uses_the_last_pose(tmp_path):
     assert result.exit_code == 0, result.output
     warnings = [line for line in result.stderr.splitlines() if line.startswith("warning:")]
     assert len(warnings) == 1, result.stderr
-    assert warnings[0].startswith(f"warning: {tmp_path / 'est.txt'}: 1 pose(s) have the timestamp of a later line")
-    assert "line(s) 6" in warnings[0] and "the last pose of each timestamp is used" in warnings[0]
+    assert warnings[0].startswith(f"warning: {tmp_path / 'est.txt'}: 1 pose has the timestamp of a later line (line ")
+    assert "(line 6)" in warnings[0] and "the last pose of each timestamp is used" in warnings[0]
     data = json.loads(result.stdout)
     assert data["files"]["n_matched"] == len(gt) and data["files"]["repeated_timestamps"] == {
         str(tmp_path / "est.txt"): [6]}

@@ -35,7 +35,7 @@ import typer
 
 from prism.pipeline.cli.app import make_app
 from prism.pipeline.cli.options import finite
-from prism.pipeline.errors import InputError
+from prism.pipeline.errors import InputError, plural
 from prism.train import depth_io, metrics, trajectory_io
 
 app = make_app(
@@ -120,7 +120,7 @@ def _write_out(pending, part: dict, files: dict, as_json: bool) -> None:
         typer.echo(f"note: {note}", err=True)
     if not as_json:
         typer.echo(f"{pending.name}, clip {pending.clip} -> {pending.out / 'metrics.json'} "
-                   f"({doc['overall']['n_clips']} clip(s) recorded)")
+                   f"({plural(doc['overall']['n_clips'], 'clip')} recorded)")
 
 
 # --- traj ---------------------------------------------------------------------------------------
@@ -162,10 +162,10 @@ def load_trajectory_pair(
 def _traj_table(result: dict) -> str:
     if result["protocol"] == "prism":
         head = f"protocol prism: evo APE/RPE, alignment {result['alignment']}"
-        head += f", delta {result['delta_frames']} frame(s)"
+        head += f", delta {plural(result['delta_frames'], 'frame')}"
     elif result["protocol"] == "simcol":
         head = "protocol simcol: first pose + global scale"
-        head += f", delta {result['delta_frames']} frame(s), headline median"
+        head += f", delta {plural(result['delta_frames'], 'frame')}, headline median"
     else:
         head = f"protocol sfmlearner: {result['snippet_frames']}-frame snippets"
         head += f" ({result['n_snippets']}), headline mean"
@@ -229,7 +229,8 @@ def traj(
     result = {**result, "files": info}
     for path, lines in info.get("repeated_timestamps", {}).items():
         shown = ", ".join(map(str, lines[:5])) + (f" and {len(lines) - 5} more" if len(lines) > 5 else "")
-        typer.echo(f"warning: {path}: {len(lines)} pose(s) have the timestamp of a later line (line(s) {shown}); "
+        typer.echo(f"warning: {path}: {plural(len(lines), 'pose')} {'has' if len(lines) == 1 else 'have'} the "
+                   f"timestamp of a later line ({'line' if len(lines) == 1 else 'lines'} {shown}); "
                    "the last pose of each timestamp is used, as evo does, and these are left out", err=True)
     if as_json:
         typer.echo(json.dumps(result, indent=2))
@@ -327,7 +328,7 @@ def _depth_table(result: dict) -> str:
     overall = result["overall"]
     if overall["n_frames_without_valid_pixels"]:
         lines.append(
-            f"{overall['n_frames_without_valid_pixels']} frame(s) without valid ground truth "
+            f"{plural(overall['n_frames_without_valid_pixels'], 'frame')} without valid ground truth "
             "left out"
         )
     if opts["scaling"] == "median":
@@ -501,7 +502,7 @@ def run(
         typer.echo(json.dumps(doc, indent=2, ensure_ascii=False))
         return
     typer.echo(run_markdown(doc).rstrip())
-    typer.echo(f"{doc['overall']['n_clips']} clip(s), {doc['overall']['n_frames']} frames -> {out}")
+    typer.echo(f"{plural(doc['overall']['n_clips'], 'clip')}, {plural(doc['overall']['n_frames'], 'frame')} -> {out}")
 
 
 # --- predict ------------------------------------------------------------------------------------

@@ -266,7 +266,7 @@ def widen_first_conv(
             blocks.append(seed.expand(-1, extra, -1, -1))
     widened = torch.cat(blocks, dim=1).contiguous()
     if extra:
-        how += f", {extra} extra channel(s) per image from the " + (
+        how += f", {extra} extra {'channel' if extra == 1 else 'channels'} per image from the " + (
             "mean RGB kernel" if extra_init == "mean" else "zero kernel")
     return widened, f"{tuple(weight.shape)} -> {tuple(widened.shape)}: {how}"
 
