@@ -469,6 +469,9 @@ def table(results: dict[str, Any], found: dict[str, Any], args, machine: str) ->
                     notes += (f"; {reading['trainer_over_step']:.2f}x the step alone ({reading['variant']}), loader "
                               f"alone {reading['loader_over_step']:.2f}x: the step "
                               + ("WAITS for data" if reading["step_waits_for_data"] else "does not wait for data"))
+                else:
+                    notes += (f"; no reading against the step: the {LOADER_PRESET} {trainer_variant(args.device)} "
+                              "step or the loader alone was not measured")
         lines.append(f"| loader | {case} | {cell(r, 'samples_per_s', 'samples/s')} | | {notes} |")
     for r in results["maps"]["rows"]:
         lines.append(f"| maps | {r['model']} {r['precision']}, batch {r['batch']} | {cell(r, 'frames_per_s', 'frames/s')} "
