@@ -98,3 +98,23 @@ def test_failures_are_rows_with_their_error_line_and_an_overrun_is_cut(tmp_path:
     rows, error = gpu.run_child("step", slow, tmp_path, timeout=6, tag="slow")
     assert rows == [] and error == "timed out after 6 s (its share of --budget-s)"
     assert gpu.run_child("step", slow, tmp_path, timeout=1, tag="late") == ([], "not run: --budget-s spent")
+
+
+@pytest.mark.parametrize("options, message", [
+    (["--only", "step,bogus"], "--only: unknown section(s) bogus; expected some of step, loader, maps, ddp, compile"),
+    (["--presets", "pe"], "--presets: pe; expected some of baseline, dlpe, prism"),
+    (["--steps", "0"], "--steps must be at least 1, got 0"),
+])
+def test_bad_options_are_refused_with_exit_code_2(options, message, tmp_path: Path):
+    result = subprocess.run([sys.executable, str(SCRIPT), "--tiny", "--json", str(tmp_path / "g.json"), *options],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2 and result.stderr.strip().endswith(message), result.stderr
+    assert not (tmp_path / "g.json").exists()
+
+
+@pytest.mark.skipif(__import__("torch").cuda.is_available(), reason="this machine has a CUDA device")
+def test_cuda_asked_for_without_a_cuda_device_is_refused(tmp_path: Path):
+    result = subprocess.run([sys.executable, str(SCRIPT), "--device", "cuda", "--json", str(tmp_path / "g.json")],
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2
+    assert result.stderr.strip().endswith("--device cuda: no CUDA device is available on this machine")
