@@ -26,6 +26,7 @@ BENCHMARKS = {
     "maps": ("maps.py", "maps stage vs bare extractor calls"),
     "train_step": ("train_step.py", "training step and loader vs a Monodepth2-style loader"),
     "learning": ("learning.py", "learning check: depth and ATE improve; interval finding"),
+    "sweep": ("sweep.py", "sweep check: a Table 3 subset x 3 seeds, differences against the spread over seeds"),
 }
 
 
