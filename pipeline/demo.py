@@ -31,7 +31,7 @@ class DemoError(PrismError):
 
 @dataclass(frozen=True)
 class DemoConfig:
-    """Sizes of the demo; `quick` shrinks everything for a run of about two minutes."""
+    """Sizes of the demo; `quick` shrinks everything for a run of about a minute (47 s on the 2-core VM)."""
 
     workdir: Path
     quick: bool
@@ -171,7 +171,7 @@ app = typer.Typer(
 @app.command(cls=PrismCommand)
 def demo(
     workdir: Path = typer.Option(Path("prism-demo"), help="Folder for everything the demo writes."),
-    quick: bool = typer.Option(False, "--quick", help="Smaller data and shorter training (about 2 minutes)."),
+    quick: bool = typer.Option(False, "--quick", help="Smaller data and shorter training (about a minute on 2 cores)."),
 ) -> None:
     """Synthesise data, ingest, make maps, sample, train stage 2 and 3, and evaluate."""
     try:
