@@ -30,7 +30,7 @@ import math
 import os
 import time
 from contextlib import closing, contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from fractions import Fraction
 from pathlib import Path
 from typing import Callable, Iterator, Sequence
@@ -84,6 +84,23 @@ MIN_CAMERA_COVERAGE = 0.10
 INGEST_FORMAT = 1
 
 
+#: `--target` by name: the PRISM authors' normalised K, or the source camera's own focal length.
+TARGETS = ("paper", "source")
+#: `--target` per dataset when not given. The four datasets of the paper keep the paper's
+#: target (their calibrations map all of it: 100% at 288 px). A folder of any videos has a
+#: camera of its own, often narrower than the paper's ~104 degrees across, which the paper's
+#: target would shrink to a disc in black (a 1280x720 camera at fx 1000: 21% of the frame):
+#: there the source's own focal length.
+DEFAULT_TARGETS = {"videos": "source"}
+#: `--region` by name: a half of a side-by-side video (RGB left, depth right).
+REGIONS = ("left", "right")
+
+
+def default_target(dataset: str) -> str:
+    """The `--target` of `dataset` when none is given (`DEFAULT_TARGETS`, else "paper")."""
+    return DEFAULT_TARGETS.get(dataset, "paper")
+
+
 @dataclass(frozen=True)
 class IngestOptions:
     """What shapes the stored content of a clip (and so decides whether a clip is up to date).
@@ -95,7 +112,13 @@ class IngestOptions:
         max_frames: store at most this many frames per clip (None: all).
         target_fps: subsample to about this frame rate (None: every frame).
         camera: the `--camera` override as `camera.to_dict()`, or None (the dataset's own).
-        target: the stored image's pinhole: "paper" (the PRISM authors' normalised K).
+        target: the stored image's pinhole: "paper" (the PRISM authors' normalised K),
+            "source" (the source camera's focal length on the stored crop,
+            `source_target_pinhole`) or a distortion-free square pinhole as `to_dict()`
+            (`--target FILE.yaml`, scaled to `size`).
+        region: the part of the source frame that is the image, before the crop: "left" or
+            "right" (half of a side-by-side video) or [x, y, w, h] (source pixels); None:
+            the whole frame. The camera then describes the region.
     """
 
     size: int = 288
@@ -103,7 +126,8 @@ class IngestOptions:
     max_frames: int | None = None
     target_fps: float | None = None
     camera: dict | None = None
-    target: str = "paper"
+    target: str | dict = "paper"
+    region: str | list | None = None
 
     def __post_init__(self):
         if isinstance(self.size, bool) or not isinstance(self.size, int) or not 16 <= self.size <= 4096:
@@ -114,12 +138,61 @@ class IngestOptions:
             raise InputError("--max-frames", f"expected a whole number >= 1, got {self.max_frames!r}")
         if self.target_fps is not None and not (float(self.target_fps) > 0):
             raise InputError("--target-fps", f"expected a frame rate > 0, got {self.target_fps!r}")
-        if self.target != "paper":
-            raise InputError("target", f"unknown target camera {self.target!r}; expected 'paper'")
+        if not isinstance(self.target, dict) and self.target not in TARGETS:
+            raise InputError("--target", f"expected one of {', '.join(TARGETS)} or a camera YAML, got {self.target!r}")
+        if self.region is not None and self.region not in REGIONS and not (
+                isinstance(self.region, list) and len(self.region) == 4
+                and all(isinstance(v, int) and not isinstance(v, bool) for v in self.region)
+                and self.region[0] >= 0 and self.region[1] >= 0 and self.region[2] > 0 and self.region[3] > 0):
+            raise InputError("--region", f"expected left, right or x,y,w,h (whole pixels, w and h > 0), "
+                                         f"got {self.region!r}")
 
     def content(self) -> dict:
-        """The options as recorded in (and compared against) each clip's `options` attribute."""
-        return asdict(self)
+        """The options as recorded in (and compared against) each clip's `options` attribute.
+        `region` is left out when None, so clips ingested before it existed stay up to date
+        (and keep their bytes)."""
+        content = asdict(self)
+        if self.region is None:
+            del content["region"]
+        return content
+
+
+def parse_region(text: str | None) -> str | list | None:
+    """`--region`'s text -> IngestOptions.region: "left", "right", [x, y, w, h] or None.
+
+    Raises:
+        InputError: naming --region, for anything else.
+    """
+    if text is None or text in REGIONS:
+        return text
+    parts = text.split(",")
+    try:
+        values = [int(p) for p in parts]
+    except ValueError:
+        values = []
+    if len(values) != 4:
+        raise InputError("--region", f"expected left, right or x,y,w,h (whole pixels), got {text!r}")
+    return values
+
+
+def region_crop(region: str | list | None, width: int, height: int, where: str | Path) -> Crop:
+    """The rectangle of a `width` x `height` source frame that `region` names (the whole frame
+    for None).
+
+    Raises:
+        InputError: the region is not inside the frame (naming --region, `where` and the size).
+    """
+    if region is None:
+        return Crop(0, 0, width, height)
+    if region == "left":
+        return Crop(0, 0, width // 2, height)
+    if region == "right":
+        return Crop(width - width // 2, 0, width // 2, height)
+    x, y, w, h = region
+    if x + w > width or y + h > height:
+        raise InputError("--region", f"{x},{y},{w},{h} reaches outside the {width}x{height} frame of {where} "
+                                     f"(x + w <= {width} and y + h <= {height} expected)")
+    return Crop(x, y, w, h)
 
 
 @dataclass(frozen=True)
@@ -219,18 +292,26 @@ def check_finite_depth(depth: np.ndarray, where: str | Path, index: int) -> None
 
 
 # ------------------------------------------------------------------------------ one clip
-def _target(options: IngestOptions):
-    from prism.pipeline.cameras import paper_target_pinhole
+def target_camera(options: IngestOptions, camera=None, crop: Crop | None = None):
+    """The stored image's pinhole for `options.target` (see IngestOptions): "source" needs the
+    source `camera` and its square `crop` (without them, as for a nominal K, the paper's)."""
+    from prism.pipeline.cameras import (camera_from_dict, given_target_pinhole, paper_target_pinhole,
+                                        source_target_pinhole)
 
+    if isinstance(options.target, dict):
+        return given_target_pinhole(camera_from_dict(options.target, "--target"), options.size, "--target")
+    if options.target == "source" and camera is not None and crop is not None:
+        return source_target_pinhole(camera, crop.w, options.size)
     return paper_target_pinhole(options.size)
 
 
-def _auto_crop(source: ClipSource, threads: int) -> Crop:
+def _auto_crop(source: ClipSource, threads: int, region: Crop) -> Crop:
+    """The `--crop auto` square, in the coordinates of `region` of the frames."""
     frames = source.frames(threads=threads)
     brightest = None
     with closing(frames):
         for k, frame in enumerate(frames):
-            rgb = frame.rgb_image()
+            rgb = region.apply(frame.rgb_image())
             brightest = rgb.copy() if brightest is None else np.maximum(brightest, rgb)
             if k + 1 >= AUTO_CROP_FRAMES:
                 break
@@ -265,7 +346,8 @@ def check_camera_file(camera, options: IngestOptions, path: str | Path) -> None:
     if options.crop != "center":
         return
     w, h = int(camera.width), int(camera.height)
-    plan = plan_frames(w, h, center_square_crop(w, h), options.size, camera, _target(options))
+    crop = center_square_crop(w, h)
+    plan = plan_frames(w, h, crop, options.size, camera, target_camera(options, camera, crop))
     check_camera_coverage(plan, path, "the camera")
 
 
@@ -277,18 +359,25 @@ def _camera_name(source: ClipSource, options: IngestOptions) -> str:
 
 
 def _first_frame_plan(source: ClipSource, frame: SourceFrame, options: IngestOptions, threads: int):
+    """The clip's plan from its first stored frame. With a region, the plan is made for the
+    region's image (its camera, its crop) and its crop then moved into the full frame, which
+    is what every frame operation crops from (and what the clip records)."""
     height, width = frame.shape[:2]
-    crop = _auto_crop(source, threads) if options.crop == "auto" else center_square_crop(width, height)
+    region = region_crop(options.region, width, height, source.path)
+    rw, rh = region.w, region.h
+    crop = _auto_crop(source, threads, region) if options.crop == "auto" else center_square_crop(rw, rh)
     if options.camera is not None:
         from prism.pipeline.cameras import camera_from_dict
         from prism.pipeline.frames import fit_camera
 
-        camera = fit_camera(camera_from_dict(options.camera, "--camera"), width, height, str(source.path))
+        camera = fit_camera(camera_from_dict(options.camera, "--camera"), rw, rh, str(source.path))
     else:
-        camera = source.camera_for(width, height)
-    target = _target(options) if camera is not None else None
-    plan = plan_frames(width, height, crop, options.size, camera, target)
+        camera = source.camera_for(rw, rh)
+    target = target_camera(options, camera, crop) if camera is not None else None
+    plan = plan_frames(rw, rh, crop, options.size, camera, target)
     check_camera_coverage(plan, source.path, _camera_name(source, options))
+    if options.region is not None:
+        plan = replace(plan, crop=Crop(crop.x0 + region.x0, crop.y0 + region.y0, crop.w, crop.h))
     return plan
 
 
@@ -555,7 +644,7 @@ class _ClipJob:
             if self.selector.ratio is not None:
                 stored_fps = float(options.target_fps)
             camera = plan.source_camera
-            K = plan.K if plan.K is not None else _target(options).K
+            K = plan.K if plan.K is not None else target_camera(options).K
             attrs = {
                 **dict(source.metadata),
                 "dataset": source.dataset,
@@ -613,8 +702,10 @@ def camera_change(source: ClipSource, attrs: dict) -> str:
     if not isinstance(size, list) or len(size) != 2:
         return ""
     try:
-        camera = source.camera_for(int(size[1]), int(size[0]))
-    except PrismError:
+        options = attrs.get("options") or {}
+        region = region_crop(options.get("region"), int(size[1]), int(size[0]), source.path)
+        camera = source.camera_for(region.w, region.h)
+    except (PrismError, TypeError, ValueError):
         return ""
     stored, now = attrs.get("camera") or {}, camera.to_dict() if camera is not None else {}
     changed = sorted(k for k in set(stored) | set(now) if stored.get(k) != now.get(k))

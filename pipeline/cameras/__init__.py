@@ -25,8 +25,10 @@ from prism.pipeline.cameras.remap import (
     PAPER_TARGET_NORMALISED,
     build_remap,
     convert_maps_fixed_point,
+    given_target_pinhole,
     paper_target_pinhole,
     remap_image,
+    source_target_pinhole,
     target_pinhole,
 )
 
@@ -41,6 +43,7 @@ __all__ = [
     "build_remap",
     "camera_from_dict",
     "convert_maps_fixed_point",
+    "given_target_pinhole",
     "hyperkvasir_default_camera",
     "load_c3vd_calibration",
     "load_camera_yaml",
@@ -51,5 +54,6 @@ __all__ = [
     "remap_image",
     "save_camera_yaml",
     "scaled_K",
+    "source_target_pinhole",
     "target_pinhole",
 ]

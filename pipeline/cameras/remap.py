@@ -11,7 +11,9 @@ Target pixels whose ray is outside the source's valid field get the coordinate
 pixels that merely fall outside the source image get their true, out-of-range coordinate.
 
 The default target is the normalised pinhole the PRISM authors undistorted Hyper-Kvasir to
-(`paper_target_pinhole`); `target_pinhole` selects another choice by name.
+(`paper_target_pinhole`); `target_pinhole` selects another choice by name, and ingest's
+`--target` builds its pinhole with `source_target_pinhole` (the source's focal length on the
+stored crop) or `given_target_pinhole` (a camera YAML).
 """
 
 from __future__ import annotations
@@ -57,6 +59,14 @@ def paper_target_pinhole(size: int = 288, height: int | None = None) -> PinholeR
     return PinholeRadTan(width, height, n["fx"] * width, n["fy"] * height, n["cx"] * width, n["cy"] * height)
 
 
+def _focal_lengths(source) -> tuple[float, float]:
+    """(fx, fy) of any camera model, pixels: an omnidirectional camera's a0 is its focal length
+    on the axis, stretched by c along x."""
+    if hasattr(source, "fx"):
+        return source.fx, source.fy
+    return source.poly[0] * source.c, source.poly[0]
+
+
 def target_pinhole(source, width: int, height: int, choice: str = "paper") -> PinholeRadTan:
     """Pick the target pinhole for undistorting `source` into a `width` x `height` image.
 
@@ -73,13 +83,55 @@ def target_pinhole(source, width: int, height: int, choice: str = "paper") -> Pi
         return paper_target_pinhole(width, height)
     if choice == "source":
         sx, sy = width / source.width, height / source.height
-        if hasattr(source, "fx"):
-            fx, fy = source.fx, source.fy
-        else:  # omnidirectional: a0 is the focal length on the axis, c/1 the aspect of the stretch
-            fx, fy = source.poly[0] * source.c, source.poly[0]
+        fx, fy = _focal_lengths(source)
         return PinholeRadTan(width, height, fx * sx, fy * sy, (source.cx + 0.5) * sx - 0.5,
                              (source.cy + 0.5) * sy - 0.5)
     raise InputError("target", f"unknown target pinhole choice {choice!r}; expected one of {TARGET_CHOICES}")
+
+
+def source_target_pinhole(source, crop_side: int, size: int) -> PinholeRadTan:
+    """The stored image's pinhole keeping the source camera's own magnification (`--target source`).
+
+    The source's focal length (an omnidirectional camera's a0, stretched by c along x) is
+    scaled from the `crop_side` px square crop to the `size` px stored square, and the principal
+    point is the stored image's centre: the stored frame then sees about what the crop sees,
+    where the paper's wide target (fx 0.64 x size, ~104 degrees across) would ask a narrower
+    camera for rays outside its image (a 1280x720 video at fx 1000 keeps 21% of the frame).
+
+    Args:
+        source: the camera of the source frame (any model); only its focal length is used.
+        crop_side: side of the square crop of the source frame, source pixels.
+        size: side of the stored image, pixels.
+    """
+    s = size / crop_side
+    fx, fy = _focal_lengths(source)
+    centre = (size - 1) / 2.0
+    return PinholeRadTan(size, size, fx * s, fy * s, centre, centre)
+
+
+def given_target_pinhole(camera, size: int, where: str) -> PinholeRadTan:
+    """A target pinhole given as a camera (`--target FILE.yaml`), for a `size` x `size` image.
+
+    The camera must be a distortion-free pinhole of a square image: of the stored size, or
+    of any other side (1 for a normalised K), whose K is then scaled by size / side as plain
+    products (a target is a definition, as `paper_target_pinhole`).
+
+    Raises:
+        InputError: naming `where`: another model, distortion, or a non-square image.
+    """
+    if not isinstance(camera, PinholeRadTan):
+        raise InputError(where, f"a target camera must be a distortion-free pinhole, got the model "
+                                f"{camera.to_dict().get('model')!r}")
+    if not camera.is_distortion_free:
+        d = camera.to_dict()
+        coefs = ", ".join(f"{k} {d[k]:g}" for k in ("k1", "k2", "p1", "p2", "k3") if d[k])
+        raise InputError(where, f"a target camera must be distortion-free (the stored image is a plain "
+                                f"pinhole), this one has {coefs}")
+    if camera.width != camera.height:
+        raise InputError(where, f"a target camera describes the square stored image: expected width == height "
+                                f"(the stored size {size}, or 1 for a normalised K), got {camera.width}x{camera.height}")
+    s = size / camera.width
+    return PinholeRadTan(size, size, camera.fx * s, camera.fy * s, camera.cx * s, camera.cy * s)
 
 
 def build_remap(source, target: PinholeRadTan | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -31,6 +31,25 @@ def _camera(spec: Optional[str]):
     return load_camera_yaml(spec)
 
 
+def _target(spec: Optional[str], dataset: str, size: int):
+    """`--target` -> IngestOptions.target: a name, or a camera YAML's pinhole as `to_dict()`
+    (refused here, naming the file, when it is not a distortion-free square pinhole)."""
+    from prism.pipeline.ingest import TARGETS, default_target
+
+    if spec is None:
+        return default_target(dataset)
+    if spec in TARGETS:
+        return spec
+    from prism.pipeline.cameras import given_target_pinhole, load_camera_yaml
+
+    if not Path(spec).is_file():
+        raise InputError("--target", f"expected {', '.join(TARGETS)} or a camera YAML file, got {spec!r} "
+                                     "(no such file)")
+    camera = load_camera_yaml(spec)
+    given_target_pinhole(camera, size, f"--target {spec}")
+    return camera.to_dict()
+
+
 def _check_store_target(store: Path) -> None:
     """Refuse to turn an unrelated file or folder into a store."""
     if store.exists() and not store.is_dir():
@@ -61,6 +80,18 @@ def ingest(
     overwrite: bool = typer.Option(False, help="Re-ingest clips that are already complete."),
     threads: Optional[int] = typer.Option(None, min=0, help="Decoder threads per clip (default: cores / workers; "
                                                           "0: FFmpeg's choice)."),
+    target: Optional[str] = typer.Option(None, help="The stored image's pinhole: paper (the PRISM authors' "
+                                                    "normalised K), source (the source camera's own focal length "
+                                                    "on the stored crop, centred) or a camera YAML (a distortion-free "
+                                                    "square pinhole, of the stored size or normalised). Default: "
+                                                    "paper for hyperkvasir, c3vd, endomapper, segcol (their "
+                                                    "calibrations fill it); source for videos (any camera: the "
+                                                    "paper's wide view would leave a narrower one's frame mostly "
+                                                    "black)."),
+    region: Optional[str] = typer.Option(None, help="videos: the part of each frame that is the image, before "
+                                                    "the crop: left or right (a half of a side-by-side RGB|depth "
+                                                    "video) or x,y,w,h in source pixels; --camera then describes "
+                                                    "that region."),
 ) -> None:
     """Decode, crop, undistort and resize every clip of a dataset into the store.
 
@@ -72,15 +103,19 @@ def ingest(
     While it writes, a run holds a lock on its clips (STORE/locks/): a second run writing any
     of the same clips is refused; --shard jobs, which write other clips, run side by side.
     """
-    from prism.pipeline.ingest import IngestOptions, check_camera_file, run_ingest
+    from prism.pipeline.ingest import IngestOptions, check_camera_file, parse_region, run_ingest
 
     name = dataset.value
     if name == "videos" and camera is None:
         raise InputError("--camera", "`videos` needs the endoscope's calibration: --camera CAMERA.yaml "
                                      "(or --camera none to crop and resize without undistortion)")
+    if region is not None and name != "videos":
+        raise InputError("--region", f"is for `videos` (side-by-side or framed video files); {name}'s frames "
+                                     "are the image as its calibration describes them")
     camera_model = _camera(camera)
     options = IngestOptions(size=size, crop=crop, max_frames=max_frames, target_fps=target_fps,
-                            camera=camera_model.to_dict() if camera_model is not None else None)
+                            camera=camera_model.to_dict() if camera_model is not None else None,
+                            target=_target(target, name, size), region=parse_region(region))
     if camera_model is not None:
         # One camera for every clip: a calibration that leaves the stored frames black is
         # refused once, naming its file, before any clip is read or the store is made.

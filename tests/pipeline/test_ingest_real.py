@@ -71,7 +71,8 @@ def test_real_laparoscopy_video_ingests_with_a_camera_yaml(shared_data, tmp_path
     np.testing.assert_array_equal(clip.read("frame_index"), np.arange(250))
     assert clip.attrs["fps"] == 25.0 and clip.attrs["crop"] == [280, 0, 720, 720]
     assert clip.attrs["camera"] == camera.to_dict()
-    np.testing.assert_allclose(clip.K, paper_target_pinhole(64).K)
+    # `videos` take the source's own focal length by default (`--target source`), centred.
+    np.testing.assert_allclose(clip.K, [[480 * 64 / 720, 0, 31.5], [0, 480 * 64 / 720, 31.5], [0, 0, 1]])
     valid = clip.read("valid")
     # This video's round field is wider than the frame is tall: the centre square is almost all scene.
     assert valid.mean() > 0.85 and valid[16:48, 16:48].all()
@@ -146,6 +147,18 @@ def _moving_inside(image_rgb: np.ndarray, field: np.ndarray, n: int, path_or_non
         m[:, 2] += (10 * np.cos(angle), 7 * np.sin(angle))
         moved = cv2.warpAffine(image_rgb, m, (w, h), borderMode=cv2.BORDER_REFLECT)
         yield np.where(field[..., None], moved, 0).astype(np.uint8)
+
+
+def test_real_side_by_side_video_stores_its_rgb_half_with_region_left(shared_data, tmp_path):
+    """The published colonoscopy RGB|depth video (384x192: RGB left, depth right): the centre
+    crop straddles both halves; `--region left` stores the RGB half alone."""
+    video = _need(shared_data / "videos" / "colonoscopy-rgb-and-depth-side-by-side.mp4")
+    out = tmp_path / "s.zarr"
+    result = ingest("videos", "--root", video, "--out", out, "--size", 48, "--workers", 1, "--camera", "none",
+                    "--max-frames", 4, "--region", "left")
+    assert result.exit_code == 0, result.stderr
+    clip = Store(out).clip("videos-colonoscopy-rgb-and-depth-side-by-side")
+    assert clip.attrs["crop"] == [0, 0, 192, 192] and clip.attrs["options"]["region"] == "left"
 
 
 def test_real_h264_video_with_b_frames_stores_every_frame_once_in_order(shared_data, tmp_path):
