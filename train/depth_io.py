@@ -10,10 +10,15 @@ extension and a trailing `_depth` are removed: `0012_depth.tiff`, `0012.npy`, `f
 and `cecum_t1_a_0012.npy` are all frame 12. Ground truth and predictions pair by frame number;
 every ground-truth frame needs a prediction and every prediction a ground-truth frame (a
 partial set would silently change what the average means).
+
+A `prism-eval predict` output folder (predict.json beside depth/, or above the files) is read
+as it is: the files' scale comes from predict.json (`open_prediction_folder`). Predictions at
+another resolution than the ground truth are resized onto it by one rule (`match_resolution`).
 """
 
 from __future__ import annotations
 
+import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +37,16 @@ __all__ = [
     "detect_prediction_format",
     "pair_depth_files",
     "load_depth",
+    "PREDICT_SIDECAR",
+    "PredictionFolder",
+    "open_prediction_folder",
+    "match_resolution",
 ]
+
+#: The file `prism-eval predict` writes beside depth/ (prism.train.predict).
+PREDICT_SIDECAR = "predict.json"
+#: Two shapes have "the same aspect ratio" within this relative difference (rounding of sizes).
+ASPECT_TOLERANCE = 0.01
 
 DepthFormat = Literal["c3vd", "npy", "png16"]
 DEPTH_FORMATS: tuple[str, ...] = ("c3vd", "npy", "png16")
@@ -175,7 +189,10 @@ def load_depth(path: Path, fmt: DepthFormat, png_scale: float | None = None) -> 
     if fmt == "png16":
         if png_scale is None:
             raise InputError(
-                "--png-scale", f"16-bit PNG depth ({path.name}) needs --png-scale (mm per unit)"
+                "--png-scale",
+                f"16-bit PNG depth ({path.name}) needs --png-scale (mm per unit): the tool that "
+                f"wrote the PNGs states it (prism-eval predict records it in {PREDICT_SIDECAR} beside "
+                "depth/, read without the option; C3VD's encoding is 100/65535)",
             )
         return _read_uint16_image(path).astype(np.float64) * float(png_scale)
     if fmt == "npy":
@@ -191,3 +208,103 @@ def load_depth(path: Path, fmt: DepthFormat, png_scale: float | None = None) -> 
             )
         return array.astype(np.float64)
     raise InputError("--format", f"expected one of {', '.join(DEPTH_FORMATS)}, got {fmt!r}")
+
+
+@dataclass(frozen=True)
+class PredictionFolder:
+    """Where the prediction files are, and what `prism-eval predict` recorded about them.
+
+    Attributes:
+        folder: the folder holding the NNNN.png / NNNN.npy files.
+        sidecar: its predict.json, or None for another tool's folder.
+        doc: predict.json's content (None without one).
+    """
+
+    folder: Path
+    sidecar: Path | None = None
+    doc: dict | None = None
+
+    @property
+    def depth_format(self) -> str | None:
+        """'png16' or 'npy' as predict.json records (files written before the option: png16)."""
+        return None if self.doc is None else str(self.doc.get("depth_format") or "png16")
+
+    @property
+    def png_scale(self) -> float | None:
+        """Network depth units per 16-bit PNG value (max_depth / 65535), None for .npy or no sidecar."""
+        if self.doc is None or self.depth_format != "png16":
+            return None
+        try:
+            return float(self.doc["depth_png"]["units_per_value"])
+        except (KeyError, TypeError, ValueError):
+            raise InputError(self.sidecar, "has no depth_png.units_per_value (the PNGs' scale)") from None
+
+    @property
+    def geometry(self) -> dict:
+        """predict.json's "frames" (size, source_size, crop, undistorted), {} if not recorded."""
+        return dict((self.doc or {}).get("frames") or {})
+
+
+def open_prediction_folder(pred: Path) -> PredictionFolder:
+    """The prediction files of `pred`: a `prism-eval predict` output folder (predict.json and
+    depth/), its depth/ subfolder (predict.json one level up), or any folder of depth files.
+
+    Raises:
+        InputError: a predict.json that is not JSON or not from prism-eval predict.
+    """
+    pred = Path(pred)
+    if (pred / PREDICT_SIDECAR).is_file() and (pred / "depth").is_dir():
+        folder, sidecar = pred / "depth", pred / PREDICT_SIDECAR
+    elif (pred.parent / PREDICT_SIDECAR).is_file() and pred.is_dir():
+        folder, sidecar = pred, pred.parent / PREDICT_SIDECAR
+    else:
+        return PredictionFolder(pred)
+    try:
+        doc = json.loads(sidecar.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise InputError(sidecar, f"cannot be read as JSON ({exc})") from None
+    if not isinstance(doc, dict) or not str(doc.get("schema", "")).startswith("prism-predict/"):
+        raise InputError(sidecar, "is not a prism-eval predict record (expected schema prism-predict/1)")
+    return PredictionFolder(folder, sidecar, doc)
+
+
+def _same_aspect(a: tuple[int, ...], b: tuple[int, ...]) -> bool:
+    ratio_a, ratio_b = a[1] / a[0], b[1] / b[0]
+    return abs(ratio_a - ratio_b) <= ASPECT_TOLERANCE * ratio_b
+
+
+def match_resolution(pred: np.ndarray, gt_shape: tuple[int, int], path: Path, geometry: dict | None = None,
+                     gt_path: Path | None = None) -> np.ndarray:
+    """The (H, W) prediction on the ground truth's (H', W') pixel grid.
+
+    The rule: equal shapes are compared as they are; otherwise the prediction is resized to
+    the ground truth's size, bilinearly (cv2.INTER_LINEAR), as Monodepth2's evaluation and the
+    C3VD protocol resize predictions (a prediction is dense, so interpolating it mixes no
+    unknown pixels; ground truth, with its holes, is never resampled). A resize is only a
+    correct mapping when both show the same field of view with the same projection, so it is
+    refused when the aspect ratios differ (e.g. prism-eval predict's square centre crop
+    against full 1350x1080 C3VD frames) or when `geometry` (predict.json's "frames") says the
+    prediction's frames were undistorted (C3VD ground truth is on the distorted image).
+
+    Raises:
+        InputError: the geometry differs (naming the file and `prism-eval run` as the way).
+    """
+    if pred.shape == tuple(gt_shape):
+        return pred
+    geometry = geometry or {}
+    against = f"the ground truth's {tuple(gt_shape)}" + (f" ({Path(gt_path).name})" if gt_path else "")
+    way = ("evaluate with `prism-eval run` on a store ingested with the ground truth (`prism-data ingest` "
+           "puts depth on the stored frames)")
+    if geometry.get("undistorted"):
+        raise InputError(path, f"shape {pred.shape} differs from {against} and predict.json says its frames "
+                               "were undistorted, so a resize would not put it on the ground truth's pixels; "
+                               + way)
+    if not _same_aspect(pred.shape, tuple(gt_shape)):
+        crop = geometry.get("crop")
+        what = (f"it shows the source's crop {crop} (x, y, w, h)" if crop else "its field of view differs")
+        raise InputError(path, f"shape {pred.shape} differs from {against} in aspect ratio ({what}), so no "
+                               f"resize maps it onto the ground truth; {way}, or give predictions of the "
+                               "ground truth's size or aspect ratio")
+    import cv2  # imported here: only a resize needs it
+
+    return cv2.resize(pred, (int(gt_shape[1]), int(gt_shape[0])), interpolation=cv2.INTER_LINEAR)

@@ -13,12 +13,15 @@ predicted. Maps of another kind than the training maps (a stored clip's, or a gi
 
 Output folder:
 
-    OUT/depth/NNNN.png        16-bit depth: value = round(depth / max_depth * 65535), so
-                              depth = value * max_depth / 65535 (max_depth = the checkpoint's
-                              model.max_depth, 100 by default: the C3VD encoding). Depth is in
-                              the network's units (self-supervised: arbitrary scale, about
-                              1 unit = 1 mm only after median scaling). Read back with
-                              `prism-eval depth --pred-format png16 --png-scale max_depth/65535`.
+    OUT/depth/NNNN.png        16-bit depth (--depth-format png16, the default): value =
+                              round(depth / max_depth * 65535), so depth = value * max_depth / 65535
+                              (max_depth = the checkpoint's model.max_depth, 100 by default: the
+                              C3VD encoding). Depth is in the network's units (self-supervised:
+                              arbitrary scale, about 1 unit = 1 mm only after median scaling).
+    OUT/depth/NNNN.npy        instead, with --depth-format npy: float32 (H, W) depth in the same
+                              network units, unquantised, for other tools
+                              `prism-eval depth --gt GT --pred OUT` reads either, the scale from
+                              predict.json (no --png-scale needed).
     OUT/depth_color/NNNN.png  the same depth coloured (magma on inverse depth), black outside
                               the valid mask
     OUT/valid.png             the valid mask (255 = scene)
@@ -29,6 +32,9 @@ Output folder:
     OUT/predict.json          what was run on what, and the conventions above
 
 NNNN is the stored frame index (frame order in the clip), timestamps are NNNN / fps.
+predict.json's "frames" says which pixels the maps cover: the stored frame, the crop
+[x, y, w, h] of the source it was cut from, and whether it was undistorted (`prism-eval depth`
+resizes a prediction onto ground truth only where that geometry allows it).
 """
 
 from __future__ import annotations
@@ -52,7 +58,7 @@ from prism.train import map_record, plots, trajectory_io
 from prism.train.eval_report import write_json
 from prism.train.evaluate import ClipSpec, Predictor, chain_poses, check_clip_inputs, predict_batches
 
-__all__ = ["PREDICT_SCHEMA", "IMAGE_EXTENSIONS", "DEPTH_PNG_MAX", "ImageFolderSource", "VideoWriter",
+__all__ = ["PREDICT_SCHEMA", "IMAGE_EXTENSIONS", "DEPTH_PNG_MAX", "PREDICT_DEPTH_FORMATS", "ImageFolderSource", "VideoWriter",
            "PredictOptions", "PredictSummary", "depth_to_png16", "stage_source", "checkpoint_spec",
            "choose_extractors", "open_clip", "predict_store_clip",
            "video_source", "image_source", "temporary_store"]
@@ -63,6 +69,8 @@ PREDICT_SCHEMA = "prism-predict/1"
 IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 #: The 16-bit value of depth == max_depth.
 DEPTH_PNG_MAX = 65535
+#: What OUT/depth/ holds: 16-bit PNGs (quantised to max_depth / 65535) or float32 .npy arrays.
+PREDICT_DEPTH_FORMATS = ("png16", "npy")
 _NUMBER = re.compile(r"(\d+)")
 
 
@@ -263,11 +271,18 @@ class PredictOptions:
         batch_size: frames per network call.
         video: write OUT/video.mp4.
         max_depth: the depth PNGs' full scale (the checkpoint's model.max_depth).
+        depth_format: "png16" (OUT/depth/NNNN.png) or "npy" (float32 OUT/depth/NNNN.npy).
     """
 
     batch_size: int = 16
     video: bool = True
     max_depth: float = 100.0
+    depth_format: str = "png16"
+
+    def __post_init__(self):
+        if self.depth_format not in PREDICT_DEPTH_FORMATS:
+            raise InputError("--depth-format", f"expected one of {', '.join(PREDICT_DEPTH_FORMATS)}, "
+                                               f"got {self.depth_format!r}")
 
 
 @dataclass
@@ -333,13 +348,17 @@ def predict_store_clip(
     if valid is not None:
         _imwrite(out / "valid.png", (valid > 0).astype(np.uint8) * 255)
     video = VideoWriter(out / "video.mp4", fps) if options.video else None
+    npy = options.depth_format == "npy"
     relative = []
     try:
         for step in predict_batches(clip, spec, predictor, options.batch_size):
             batch = step.batch
             for i, frame in enumerate(batch.frames):
                 name = f"{int(frame):04d}.png"
-                _imwrite(depth_dir / name, depth_to_png16(step.depth[i], options.max_depth))
+                if npy:
+                    np.save(depth_dir / f"{int(frame):04d}.npy", np.asarray(step.depth[i], dtype=np.float32))
+                else:
+                    _imwrite(depth_dir / name, depth_to_png16(step.depth[i], options.max_depth))
                 coloured = plots.colour_inverse_depth(step.depth[i], batch.valid)
                 _imwrite(colour_dir / name, plots.rgb_to_bgr(coloured))
                 if video is not None:
@@ -357,7 +376,7 @@ def predict_store_clip(
     if len(relative):
         camera_in_previous = np.linalg.inv(relative)  # P_{k-1}^-1 P_k = inv(T_{k-1 -> k})
         trajectory_io.write_tum(out / "poses_relative.tum", camera_in_previous, frames[1:] / fps)
-    files = {"depth": "depth/NNNN.png", "depth_color": "depth_color/NNNN.png", "trajectory": "trajectory.tum"}
+    files = {"depth": f"depth/NNNN.{'npy' if npy else 'png'}", "depth_color": "depth_color/NNNN.png", "trajectory": "trajectory.tum"}
     if len(relative):
         files["poses_relative"] = "poses_relative.tum"
     if valid is not None:
@@ -374,12 +393,15 @@ def predict_store_clip(
         "K": clip.K,
         "predictor": predictor.describe(),
         "maps": None if maps is None else dict(maps),
-        "depth_png": {
-            "encoding": "uint16, value = round(depth / max_depth * 65535)",
-            "max_depth": options.max_depth,
-            "units_per_value": options.max_depth / DEPTH_PNG_MAX,
-            "unit": "the network's depth unit (self-supervised: arbitrary scale; median-scale to compare)",
-        },
+        "depth_format": options.depth_format,
+        **({"depth_npy": {"encoding": "float32 (H, W), depth = value", "units_per_value": 1.0, "unit": _UNIT}}
+           if npy else {"depth_png": {
+               "encoding": "uint16, value = round(depth / max_depth * 65535)",
+               "max_depth": options.max_depth,
+               "units_per_value": options.max_depth / DEPTH_PNG_MAX,
+               "unit": _UNIT,
+           }}),
+        "frames": _frame_geometry(clip),
         "poses": {
             "trajectory": "camera-to-world, chained from identity: P_0 = I, P_k = P_{k-1} inv(T_{k-1 -> k})",
             "poses_relative": "line k >= 1: camera k in camera k-1's frame, P_{k-1}^-1 P_k",
@@ -389,6 +411,22 @@ def predict_store_clip(
         "files": files,
     })
     return summary
+
+
+_UNIT = "the network's depth unit (self-supervised: arbitrary scale; median-scale to compare)"
+
+
+def _frame_geometry(clip: Any) -> dict:
+    """Which source pixels the stored frames show: size [H, W], the crop [x, y, w, h] of the
+    source frame ([H, W] source_size) they were cut from, and whether they were undistorted
+    (a camera was given at ingest). None where the clip does not record it."""
+    attrs = clip.attrs
+    return {
+        "size": [int(n) for n in clip.array("rgb").shape[1:3]],
+        "source_size": attrs.get("source_size"),
+        "crop": attrs.get("crop"),
+        "undistorted": bool(attrs.get("camera")),
+    }
 
 
 def temporary_store(out: Path, keep: bool) -> tuple[Path, Callable[[], None]]:

@@ -263,12 +263,115 @@ def test_depth_unpaired_frames_fail_clearly(tmp_path):
     assert_one_error_line(result, "1 predictions have no ground-truth frame", "(7)")
 
 
-def test_depth_wrong_prediction_shape_fails_clearly(tmp_path):
+def test_depth_refuses_a_prediction_of_another_aspect_ratio(tmp_path):
     depths = write_c3vd_clip(tmp_path / "gt", n=1)
     (tmp_path / "pred").mkdir()
-    np.save(tmp_path / "pred" / "0000.npy", np.ones((6, 8)))
+    np.save(tmp_path / "pred" / "0000.npy", np.ones((8, 8)))
     result = invoke("depth", "--gt", tmp_path / "gt", "--pred", tmp_path / "pred")
-    assert_one_error_line(result, "0000.npy", "(6, 8)", str(depths[0].shape))
+    assert_one_error_line(result, "0000.npy", f"shape (8, 8) differs from the ground truth's {depths[0].shape} "
+                          "(0000_depth.tiff) in aspect ratio", "no resize maps it onto the ground truth",
+                          "evaluate with `prism-eval run` on a store ingested with the ground truth")
+
+
+def test_depth_resizes_a_prediction_of_the_same_aspect_ratio_bilinearly_and_says_so(tmp_path):
+    depths = write_c3vd_clip(tmp_path / "gt")
+    (tmp_path / "pred").mkdir()
+    rng = np.random.default_rng(3)
+    small = [rng.uniform(1.0, 2.0, size=(6, 8)).astype(np.float32) for _ in depths]
+    for i, p in enumerate(small):
+        np.save(tmp_path / "pred" / f"{i:04d}.npy", p)
+    result = invoke("depth", "--gt", tmp_path / "gt", "--pred", tmp_path / "pred", "--json")
+    assert result.exit_code == 0, result.output
+    assert "note: 3 predictions of (6, 8) resized to the ground truth's (12, 16) (bilinear" in result.stderr
+    data = json.loads(result.stdout)
+    assert data["files"]["resized"] == {"from": [6, 8], "to": [12, 16], "interpolation": "bilinear",
+                                        "n_frames": 3}
+    options = m.DepthOptions(max_depth=100.0)
+    expected = m.aggregate_depth([m.depth_frame_metrics(d, cv2.resize(p.astype(np.float64), (16, 12),
+                                                                      interpolation=cv2.INTER_LINEAR), options)
+                                  for d, p in zip(depths, small)], options)["overall"]
+    assert data["overall"]["abs_rel"] == pytest.approx(expected["abs_rel"], rel=1e-9)
+
+
+def write_predict_folder(out: Path, depths, fmt="png16", frames=None, max_depth=100.0) -> Path:
+    """A folder as `prism-eval predict` writes it: depth/NNNN.{png,npy} and predict.json."""
+    from prism.train.predict import PREDICT_SCHEMA, depth_to_png16
+
+    (out / "depth").mkdir(parents=True)
+    for i, d in enumerate(depths):
+        if fmt == "npy":
+            np.save(out / "depth" / f"{i:04d}.npy", d.astype(np.float32))
+        else:
+            assert cv2.imwrite(str(out / "depth" / f"{i:04d}.png"), depth_to_png16(d, max_depth))
+    doc = {"schema": PREDICT_SCHEMA, "depth_format": fmt, "frames": frames or {}}
+    if fmt == "png16":
+        doc["depth_png"] = {"max_depth": max_depth, "units_per_value": max_depth / 65535}
+    (out / "predict.json").write_text(json.dumps(doc))
+    return out
+
+
+def test_depth_reads_a_predict_folder_with_the_scale_of_its_predict_json(tmp_path):
+    depths = write_c3vd_clip(tmp_path / "gt")
+    out = write_predict_folder(tmp_path / "p", [np.clip(d * 0.4, 0, 50) for d in depths], max_depth=50.0)
+    for pred in (out, out / "depth"):  # the output folder or its depth/ subfolder
+        result = invoke("depth", "--gt", tmp_path / "gt", "--pred", pred, "--scaling", "2.5", "--json")
+        assert result.exit_code == 0, result.output
+        assert result.stderr.strip() == (f"note: {out / 'predict.json'}: 0.000762951 units per PNG value, in the "
+                                         "network's depth units (--scaling 2.5 takes them as mm)")
+        data = json.loads(result.stdout)
+        assert data["files"]["png_scale"] == pytest.approx(50.0 / 65535)
+        assert data["files"]["predict_json"] == str(out / "predict.json")
+        assert data["overall"]["mae"] < 0.01 and data["overall"]["a1"] == 1.0
+    agreeing = invoke("depth", "--gt", tmp_path / "gt", "--pred", out, "--png-scale", 50.0 / 65535)
+    assert agreeing.exit_code == 0, agreeing.output
+    assert "median scaling makes the unit irrelevant" in agreeing.stderr
+
+
+def test_depth_refuses_a_png_scale_that_contradicts_predict_json(tmp_path):
+    depths = write_c3vd_clip(tmp_path / "gt", n=1)
+    out = write_predict_folder(tmp_path / "p", depths)
+    result = invoke("depth", "--gt", tmp_path / "gt", "--pred", out, "--png-scale", 0.002)
+    assert_one_error_line(result, "--png-scale: 0.002 contradicts", str(out / "predict.json"),
+                          "which records 0.0015259 units per PNG value", "leave --png-scale out")
+
+
+def test_depth_without_a_sidecar_says_where_the_png_scale_comes_from(tmp_path):
+    depths = write_c3vd_clip(tmp_path / "gt", n=1)
+    (tmp_path / "pred").mkdir()
+    cv2.imwrite(str(tmp_path / "pred" / "0000.png"), np.round(depths[0] * 500).astype(np.uint16))
+    result = invoke("depth", "--gt", tmp_path / "gt", "--pred", tmp_path / "pred")
+    assert_one_error_line(result, "--png-scale: 16-bit PNG depth (0000.png) needs --png-scale (mm per unit)",
+                          "prism-eval predict records it in predict.json beside depth/",
+                          "C3VD's encoding is 100/65535")
+
+
+def test_depth_reads_a_predict_folder_of_float_npy_depth(tmp_path):
+    depths = write_c3vd_clip(tmp_path / "gt")
+    out = write_predict_folder(tmp_path / "p", [d * 0.01 for d in depths], fmt="npy")
+    result = invoke("depth", "--gt", tmp_path / "gt", "--pred", out, "--json")
+    assert result.exit_code == 0, result.output
+    assert "float32 .npy depth, in the network's depth units (median scaling" in result.stderr
+    data = json.loads(result.stdout)
+    assert data["files"]["pred_format"] == "npy" and data["overall"]["a1"] == 1.0
+    assert data["overall"]["abs_rel"] < 1e-6
+
+
+def test_depth_refuses_to_resize_predictions_of_undistorted_frames(tmp_path):
+    depths = write_c3vd_clip(tmp_path / "gt", n=1)
+    out = write_predict_folder(tmp_path / "p", [cv2.resize(depths[0], (8, 6))], fmt="npy",
+                               frames={"size": [6, 8], "crop": [0, 0, 16, 12], "undistorted": True})
+    result = invoke("depth", "--gt", tmp_path / "gt", "--pred", out)
+    assert_one_error_line(result, "0000.npy", "shape (6, 8) differs from the ground truth's (12, 16)",
+                          "predict.json says its frames were undistorted",
+                          "evaluate with `prism-eval run` on a store ingested with the ground truth")
+
+
+def test_depth_refuses_predicts_square_crop_against_full_frames_naming_the_crop(tmp_path):
+    depths = write_c3vd_clip(tmp_path / "gt", n=1)
+    out = write_predict_folder(tmp_path / "p", [depths[0][:, 2:14]], frames={"size": [12, 12], "crop": [2, 0, 12, 12],
+                                                                              "undistorted": False})
+    result = invoke("depth", "--gt", tmp_path / "gt", "--pred", out)
+    assert_one_error_line(result, "0000.png", "in aspect ratio (it shows the source's crop [2, 0, 12, 12]")
 
 
 def test_depth_bad_scaling_option_fails_clearly(tmp_path):

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from prism.pipeline.errors import InputError
+from prism.pipeline.errors import InputError, plural
 from prism.pipeline.maps import classical
 from prism.pipeline.store import Store
 from prism.train import trajectory_io
@@ -235,6 +235,43 @@ def test_predict_on_a_video_decodes_crops_and_resizes(setup, tmp_path: Path):
     kept = Store(out / "store.zarr")
     (clip_id,) = kept.clip_ids()
     assert kept.clip(clip_id).attrs["crop"] == [8, 0, 80, 80] and kept.clip(clip_id).has("edge")
+
+
+def test_depth_scores_what_predict_wrote_without_extra_flags(setup, tmp_path: Path):
+    """predict -> depth in one step: the PNGs' scale from predict.json, another resolution resized."""
+    clip_id = setup["store"].clip_ids()[1]
+    clip = setup["store"].clip(clip_id)
+    gt, big = tmp_path / "gt", tmp_path / "gt_big"
+    gt.mkdir(), big.mkdir()
+    for i, d in enumerate(clip.read("depth")):
+        np.save(gt / f"{i:04d}.npy", d)
+        np.save(big / f"{i:04d}.npy", np.kron(d, np.ones((2, 2), d.dtype)))  # the same view at twice the size
+    results = {}
+    for fmt in ("png16", "npy"):
+        out = tmp_path / fmt
+        made = invoke("predict", "--checkpoint", setup["checkpoint"], "--store", setup["store"].path, "--clip",
+                      clip_id, "--out", out, "--device", "cpu", "--no-video", "--depth-format", fmt)
+        assert made.exit_code == 0, made.output
+        info = json.loads((out / "predict.json").read_text())
+        assert info["depth_format"] == fmt and info["files"]["depth"] == f"depth/NNNN.{'png' if fmt == 'png16' else 'npy'}"
+        assert info["frames"] == {"size": [SIZE, SIZE], "source_size": None, "crop": None, "undistorted": False}
+        assert sorted(p.name for p in (out / "depth").iterdir())[0] == f"0000.{'png' if fmt == 'png16' else 'npy'}"
+        result = invoke("depth", "--gt", gt, "--format", "npy", "--pred", out, "--json")
+        assert result.exit_code == 0, result.output
+        assert f"note: {out / 'predict.json'}: " in result.stderr and "resized" not in result.stderr
+        results[fmt] = json.loads(result.stdout)
+        assert results[fmt]["files"]["n_pairs"] == N_FRAMES and results[fmt]["files"]["resized"] is None
+    assert results["png16"]["files"]["png_scale"] == pytest.approx(100.0 / 65535)
+    npy = np.load(tmp_path / "npy" / "depth" / "0000.npy")
+    assert npy.dtype == np.float32 and npy.shape == (SIZE, SIZE)
+    png = cv2.imread(str(tmp_path / "png16" / "depth" / "0000.png"), cv2.IMREAD_UNCHANGED) * 100.0 / 65535
+    np.testing.assert_allclose(png, npy, atol=100.0 / 65535)  # the same depth, quantised or not
+    assert results["png16"]["overall"]["abs_rel"] == pytest.approx(results["npy"]["overall"]["abs_rel"], abs=1e-3)
+    resized = invoke("depth", "--gt", big, "--format", "npy", "--pred", tmp_path / "npy", "--json")
+    assert resized.exit_code == 0, resized.output
+    assert (f"note: {plural(N_FRAMES, 'prediction')} of ({SIZE}, {SIZE}) resized to the ground truth's "
+            f"({2 * SIZE}, {2 * SIZE}) (bilinear") in resized.stderr
+    assert json.loads(resized.stdout)["files"]["resized"]["to"] == [2 * SIZE, 2 * SIZE]
 
 
 # --- bad input ------------------------------------------------------------------------------------

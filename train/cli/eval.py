@@ -5,6 +5,7 @@
                        [--batch-size 16] [--strips 8] [--allow-other-maps] [--json]
     prism-eval predict --checkpoint CKPT (--video FILE [--camera CAMERA.yaml] | --store STORE --clip ID
                        | --images DIR [--fps 25]) --out DIR [--edges SPEC] [--lum SPEC] [--allow-other-maps]
+                       [--depth-format png16|npy]
     prism-eval compare DIR1 DIR2 ... | SWEEP_EVAL [--baseline DIR] [--format text|markdown|latex|csv]
                        [--out FILE.md|.tex|.csv|.png|STEM ...] [--allow-mixed] [--json]
     prism-eval traj  --gt GT.txt --est EST.txt [--format tum|kitti] [--align sim3|se3|scale|none]
@@ -277,21 +278,26 @@ def evaluate_depth_folders(
     pred_format: str | None = None,
     png_scale: float | None = None,
     clip: str | None = None,
+    geometry: dict | None = None,
 ) -> dict:
     """Pair the folders' files by frame number, evaluate every frame, aggregate (per clip: `clip`,
-    by default the ground-truth folder's name)."""
+    by default the ground-truth folder's name). Predictions of another size are resized onto
+    the ground truth where `geometry` allows it (prism.train.depth_io.match_resolution);
+    result["files"]["resized"] records it ({"from", "to", "interpolation", "n_frames"} or None)."""
     pred_format = pred_format or depth_io.detect_prediction_format(pred_dir)
     pairs = depth_io.pair_depth_files(gt_dir, pred_dir, gt_format, pred_format)
     clip = clip or Path(gt_dir).resolve().name
     frames = []
+    resized = None
     for pair in pairs:
         gt = depth_io.load_depth(pair.gt, gt_format, png_scale)
         pred = depth_io.load_depth(pair.pred, pred_format, png_scale)
         if pred.shape != gt.shape:
-            raise InputError(
-                pair.pred,
-                f"shape {pred.shape} differs from the ground truth's {gt.shape} ({pair.gt.name})",
-            )
+            shape = list(pred.shape)
+            pred = depth_io.match_resolution(pred, gt.shape, pair.pred, geometry, pair.gt)
+            resized = resized or {"from": shape, "to": list(gt.shape), "interpolation": "bilinear",
+                                  "n_frames": 0}
+            resized["n_frames"] += 1
         try:
             frames.append(
                 metrics.depth_frame_metrics(gt, pred, options, clip=clip, frame=pair.frame)
@@ -306,6 +312,7 @@ def evaluate_depth_folders(
         "pred_format": pred_format,
         "png_scale": png_scale,
         "n_pairs": len(pairs),
+        "resized": resized,
     }
     result["per_frame"] = [f.to_dict() for f in frames]
     return result
@@ -339,13 +346,37 @@ def _depth_table(result: dict) -> str:
     return "\n".join(lines)
 
 
+def _sidecar_png_scale(folder, given: float | None, options: metrics.DepthOptions) -> tuple[float | None, str]:
+    """The PNG scale to read `folder` with (predict.json's, or the given one) and the note that
+    says where it came from ("" without predict.json); printed once the scores stand.
+
+    Raises:
+        InputError: --png-scale contradicts predict.json.
+    """
+    recorded = folder.png_scale
+    if folder.sidecar is None:
+        return given, ""
+    if folder.depth_format == "npy":
+        scale_text = "float32 .npy depth"
+    else:
+        if given is not None and not math.isclose(given, recorded, rel_tol=1e-6):
+            raise InputError("--png-scale", f"{given:g} contradicts {folder.sidecar}, which records "
+                                            f"{recorded:g} units per PNG value; leave --png-scale out")
+        scale_text = f"{recorded:.6g} units per PNG value"
+    after = ("median scaling makes the unit irrelevant" if options.scaling == "median"
+             else f"--scaling {options.scaling} takes them as mm")
+    note = f"{folder.sidecar}: {scale_text}, in the network's depth units ({after})"
+    return (recorded if recorded is not None else given), note
+
+
 @app.command()
 def depth(
     gt: Path = typer.Option(
         ..., "--gt", help="Folder of ground-truth depth maps (C3VD: NNNN_depth.tiff)."
     ),
     pred: Path = typer.Option(
-        ..., "--pred", help="Folder of predicted depth maps, NNNN.npy or 16-bit NNNN.png."
+        ..., "--pred", help="Folder of predicted depth maps, NNNN.npy or 16-bit NNNN.png, or a `prism-eval "
+                            "predict` output folder (its scale read from predict.json)."
     ),
     fmt: DepthFileFormat = typer.Option(
         DepthFileFormat.c3vd, "--format", help="Ground-truth format."
@@ -357,7 +388,8 @@ def depth(
         None,
         "--png-scale",
         callback=finite,
-        help="Millimetres per unit of 16-bit PNG depth (required for png16 files).",
+        help="Depth units (mm) per 16-bit PNG value: required for png16 files, except a `prism-eval "
+             "predict` folder's (read from its predict.json).",
     ),
     max_depth: float = typer.Option(
         100.0, "--max-depth", callback=finite, help="Valid depth range upper end, mm (C3VD: 100)."
@@ -379,15 +411,43 @@ def depth(
 
     Files pair by frame number: the digits that end the name, after removing the extension
     and a trailing `_depth` (0012_depth.tiff, 0012.npy, frame_0012.png are frame 12). Every
-    ground-truth frame needs a prediction of the same shape, and vice versa.
+    ground-truth frame needs a prediction, and vice versa.
     --out DIR records the scores for `prism-eval compare`.
+
+    A `prism-eval predict` output folder (or its depth/ subfolder) is read as written: the
+    PNGs' scale (the checkpoint's max_depth / 65535 network units per value) comes from
+    predict.json, said in one note line; a --png-scale that contradicts it is refused. Its
+    depth is in the network's units, not mm: median scaling (the default) multiplies each
+    frame by median(gt) / median(pred), so any global scale cancels and the range cap, applied
+    after scaling, is in the ground truth's mm; --scaling none or FACTOR take the network's
+    units as mm (times FACTOR).
+
+    Resolution: a prediction of another size than the ground truth is resized to it,
+    bilinearly, as Monodepth2's evaluation (the C3VD protocol) does; a note line and the JSON
+    (files.resized) say so. Only when both show the same view: a prediction of another aspect
+    ratio (prism-eval predict stores a centre square crop: C3VD frames are 1350x1080) or of
+    undistorted frames (predict --camera; C3VD ground truth is on the distorted image) is
+    refused: evaluate those with `prism-eval run` on a store ingested with the ground truth,
+    which holds depth on the stored frames.
     """
     options = metrics.DepthOptions(
         max_depth=max_depth, min_depth=min_depth, scaling=parse_scaling(scaling)
     )
-    pending = _prepare_out(out, name, clip, Path(pred).resolve().name, "depth", gt, options.to_dict())
-    result = evaluate_depth_folders(gt, pred, options, fmt.value, _value(pred_format), png_scale,
-                                    clip=None if pending is None else pending.clip)
+    folder = depth_io.open_prediction_folder(pred)
+    png_scale, sidecar_note = _sidecar_png_scale(folder, png_scale, options)
+    default_name = (folder.sidecar.parent if folder.sidecar else Path(pred)).resolve().name
+    pending = _prepare_out(out, name, clip, default_name, "depth", gt, options.to_dict())
+    result = evaluate_depth_folders(gt, folder.folder, options, fmt.value, _value(pred_format), png_scale,
+                                    clip=None if pending is None else pending.clip, geometry=folder.geometry)
+    if folder.sidecar is not None:
+        result["files"]["predict_json"] = str(folder.sidecar)
+    if sidecar_note:
+        typer.echo(f"note: {sidecar_note}", err=True)
+    resized = result["files"]["resized"]
+    if resized:
+        typer.echo(f"note: {plural(resized['n_frames'], 'prediction')} of {tuple(resized['from'])} resized to the "
+                   f"ground truth's {tuple(resized['to'])} (bilinear, as the C3VD / Monodepth2 evaluation does)",
+                   err=True)
     if as_json:
         typer.echo(json.dumps(_json_safe(result), indent=2))
     else:
@@ -535,14 +595,19 @@ def predict(
     device: str = typer.Option("auto", "--device", help="auto (CUDA when available), cpu or cuda[:N]."),
     batch_size: int = typer.Option(16, "--batch-size", help="Frames per network call."),
     no_video: bool = typer.Option(False, "--no-video", help="Do not write video.mp4."),
+    depth_format: PredFileFormat = typer.Option(
+        PredFileFormat.png16, "--depth-format", help="depth/NNNN.png, 16-bit (png16), or depth/NNNN.npy, float32 "
+                                                     "network units (npy, for other tools)."),
     keep_store: bool = typer.Option(False, "--keep-store", help="Keep the staged store as OUT/store.zarr."),
     as_json: bool = typer.Option(False, "--json", help="Print predict.json."),
 ) -> None:
     """Depth and poses of new data without ground truth (depth PNGs, TUM files, an MP4).
 
     16-bit depth PNGs hold value = round(depth / max_depth * 65535) with the checkpoint's
-    max_depth (100: the C3VD encoding), depth in the network's units; trajectory.tum starts
-    at identity. See predict.json in the output folder for every convention.
+    max_depth (100: the C3VD encoding), depth in the network's units (--depth-format npy:
+    float32 .npy files of the same depth, unquantised); trajectory.tum starts at identity.
+    See predict.json in the output folder for every convention. `prism-eval depth --gt GT
+    --pred OUT` scores the output as it is (the scale is read from predict.json).
 
     Maps are made (--video, --images) or read (--store) as the checkpoint's training maps were;
     maps of another kind are refused unless --allow-other-maps.
@@ -588,7 +653,8 @@ def predict(
         source = {"store": str(store), "clip": clip}
         prediction.open_clip(Store(store), clip)
     predictor = CheckpointPredictor.from_checkpoint(checkpoint, device)
-    options = prediction.PredictOptions(batch_size=batch_size, video=not no_video, max_depth=predictor.max_depth)
+    options = prediction.PredictOptions(batch_size=batch_size, video=not no_video, max_depth=predictor.max_depth,
+                                        depth_format=depth_format.value)
     if source_clip is None:
         from prism.train.evaluate import ClipSpec, check_clip_inputs
 
