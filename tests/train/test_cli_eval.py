@@ -345,6 +345,17 @@ def test_depth_without_a_sidecar_says_where_the_png_scale_comes_from(tmp_path):
                           "C3VD's encoding is 100/65535")
 
 
+def test_depth_refuses_a_predict_json_that_is_not_predicts(tmp_path):
+    depths = write_c3vd_clip(tmp_path / "gt", n=1)
+    out = write_predict_folder(tmp_path / "p", depths)
+    (out / "predict.json").write_text('{"schema": "prism-run/1"}')
+    result = invoke("depth", "--gt", tmp_path / "gt", "--pred", out)
+    assert_one_error_line(result, f"{out / 'predict.json'}: is not a prism-eval predict record")
+    (out / "predict.json").write_text("{")
+    result = invoke("depth", "--gt", tmp_path / "gt", "--pred", out / "depth")
+    assert_one_error_line(result, f"{out / 'predict.json'}: cannot be read as JSON")
+
+
 def test_depth_reads_a_predict_folder_of_float_npy_depth(tmp_path):
     depths = write_c3vd_clip(tmp_path / "gt")
     out = write_predict_folder(tmp_path / "p", [d * 0.01 for d in depths], fmt="npy")

@@ -11,7 +11,7 @@
     prism-eval traj  --gt GT.txt --est EST.txt [--format tum|kitti] [--align sim3|se3|scale|none]
                      [--delta 1] [--protocol prism|simcol|sfmlearner] [--max-diff 0.01] [--json]
                      [--out DIR [--name METHOD] [--clip ID]]
-    prism-eval depth --gt DIR --pred DIR [--format c3vd|npy|png16] [--pred-format npy|png16]
+    prism-eval depth --gt DIR --pred DIR|PREDICT_OUT [--format c3vd|npy|png16] [--pred-format npy|png16]
                      [--png-scale MM_PER_UNIT] [--max-depth 100] [--min-depth 0.001]
                      [--scaling median|none|FACTOR] [--json] [--out DIR [--name METHOD] [--clip ID]]
 
@@ -424,11 +424,12 @@ def depth(
 
     Resolution: a prediction of another size than the ground truth is resized to it,
     bilinearly, as Monodepth2's evaluation (the C3VD protocol) does; a note line and the JSON
-    (files.resized) say so. Only when both show the same view: a prediction of another aspect
-    ratio (prism-eval predict stores a centre square crop: C3VD frames are 1350x1080) or of
-    undistorted frames (predict --camera; C3VD ground truth is on the distorted image) is
-    refused: evaluate those with `prism-eval run` on a store ingested with the ground truth,
-    which holds depth on the stored frames.
+    (files.resized) say so. A resize is right only when both show the same view, so a
+    prediction of another aspect ratio (prism-eval predict stores a centre square crop of the
+    source; C3VD frames are 1350x1080) or of undistorted frames (predict.json: a camera was
+    given; C3VD ground truth is on the distorted image) is refused: evaluate those with
+    `prism-eval run` on a store ingested with the ground truth, which holds depth on the
+    stored frames.
     """
     options = metrics.DepthOptions(
         max_depth=max_depth, min_depth=min_depth, scaling=parse_scaling(scaling)
