@@ -104,8 +104,21 @@ class ValidMaskAccumulator:
                 source image and camera field (from the frame plan); None: everywhere.
 
         Returns:
-            (valid, info): valid uint8 (H, W) 0/1; info a JSON-able dict with the field and
-            overlay fractions and whether overlays were looked for.
+            (valid, info): valid uint8 (H, W) 0/1; info a JSON-able dict (recorded as the
+            clip's `valid_mask` attribute), fractions of the whole stored frame (H * W pixels):
+            - field_fraction: inside the field as found: lit, inside `geometric_valid`, one
+              pixel in from its edge, and the hull of the scene *without* the overlays, so an
+              overlay on the view's edge is cut out of the field with a sliver beside it (the
+              hull's chord). A view lying wholly inside the scope's field thus reports less
+              than 1 when text or the ScopeGuide box sits in its corner (a Hyper-Kvasir clip's
+              field_fraction 0.947 with a valid share of 0.900: 4.7% of the frame is overlay
+              inside the field, and the 5.3% outside it is overlay on the edge cut away with
+              its sliver, not scene the scope does not see);
+            - overlay_fraction: overlay pixels inside that field; the valid share is
+              field_fraction - overlay_fraction;
+            - static_fraction: share of the field that never changes; overlays: "detected"
+              or why they were not looked for; frames: distinct frames seen; rules: the
+              thresholds (`MaskRules`).
         """
         r = self.rules
         h, w = self._hi.shape[:2]

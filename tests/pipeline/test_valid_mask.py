@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+import pytest
 
 from prism.pipeline.valid_mask import ValidMaskAccumulator
 
@@ -18,10 +19,15 @@ def _scene(i: int, rng_texture: np.ndarray) -> np.ndarray:
     return rgb.clip(0, 255).astype(np.uint8)
 
 
-def _clip(n: int, moving: bool = True):
+def _texture() -> np.ndarray:
+    """(2 SIZE, 2 SIZE) float32 smooth noise stretched to 0-255."""
     rng = np.random.default_rng(0)
     texture = cv2.GaussianBlur(rng.uniform(0, 255, (2 * SIZE, 2 * SIZE)).astype(np.float32), (0, 0), 3)
-    texture = 255 * (texture - texture.min()) / (texture.max() - texture.min())
+    return 255 * (texture - texture.min()) / (texture.max() - texture.min())
+
+
+def _clip(n: int, moving: bool = True):
+    texture = _texture()
     field = np.zeros((SIZE, SIZE), np.uint8)
     cv2.circle(field, (SIZE // 2, SIZE // 2), 44, 1, -1)
     inset = np.zeros((SIZE, SIZE), bool)
@@ -137,3 +143,23 @@ def test_the_field_is_the_convex_hull_of_every_pixel_of_the_largest_lit_region()
         expected = np.zeros_like(lit)
         cv2.fillConvexPoly(expected, cv2.convexHull(cv2.findNonZero(largest)), 1)
         np.testing.assert_array_equal(ValidMaskAccumulator._field(lit != 0), expected)
+
+
+def test_an_overlay_in_the_corner_of_a_full_view_is_cut_out_of_field_fraction_as_documented():
+    """A view wholly inside the scope's field (every pixel lit) with a ScopeGuide box in its
+    corner: field_fraction < 1 (the box and the hull's sliver beside it are cut away), the
+    overlay inside the field is overlay_fraction, and the valid share is their difference:
+    what `finish` documents (issue 19, section 3: "field_fraction 0.947, valid 0.900")."""
+    texture = _texture()
+    frames = []
+    for i in range(16):
+        rgb = _scene(i, texture)
+        rgb[:20, :30] = (18, 165, 136)  # a ScopeGuide box in the top-left corner
+        frames.append(rgb)
+    valid, info = _mask(frames)
+    box = 20 * 30 / SIZE ** 2
+    assert info["overlays"] == "detected"
+    assert 1 - box < info["field_fraction"] < 1.0  # part of the box, not more, is outside the field
+    assert 0 < info["overlay_fraction"] < box
+    assert valid.mean() == pytest.approx(info["field_fraction"] - info["overlay_fraction"], abs=1e-6)
+    assert not valid[:20, :30].any() and valid[25:, 35:].all()
