@@ -41,6 +41,7 @@ __all__ = [
     "PredictionFolder",
     "open_prediction_folder",
     "match_resolution",
+    "ground_truth_crop",
 ]
 
 #: The file `prism-eval predict` writes beside depth/ (prism.train.predict).
@@ -271,6 +272,31 @@ def open_prediction_folder(pred: Path) -> PredictionFolder:
 def _same_aspect(a: tuple[int, ...], b: tuple[int, ...]) -> bool:
     ratio_a, ratio_b = a[1] / a[0], b[1] / b[0]
     return abs(ratio_a - ratio_b) <= ASPECT_TOLERANCE * ratio_b
+
+
+def ground_truth_crop(gt_shape: tuple[int, int], geometry: dict | None) -> tuple[int, int, int, int] | None:
+    """The box (x, y, w, h), in ground-truth pixels, that a `prism-eval predict` frame shows.
+
+    predict stores a crop [x, y, w, h] of the source frame ([H, W] source_size), resized; when
+    the frames were not undistorted and the ground truth is the source frame at some size (same
+    aspect ratio), the prediction shows exactly that box of the ground truth, scaled.
+    None when predict.json does not record it, the frames were undistorted, the ground truth
+    is not the source's shape, or the crop is the whole frame.
+    """
+    geometry = geometry or {}
+    crop, source = geometry.get("crop"), geometry.get("source_size")
+    if not crop or not source or geometry.get("undistorted") or len(crop) != 4 or len(source) != 2:
+        return None
+    source = (int(source[0]), int(source[1]))
+    if not _same_aspect(source, tuple(gt_shape)):
+        return None
+    sy, sx = gt_shape[0] / source[0], gt_shape[1] / source[1]
+    x, y, w, h = (int(round(v * s)) for v, s in zip(crop, (sx, sy, sx, sy)))
+    x, y = max(0, x), max(0, y)
+    w, h = min(w, gt_shape[1] - x), min(h, gt_shape[0] - y)
+    if (x, y, w, h) == (0, 0, gt_shape[1], gt_shape[0]) or w < 1 or h < 1:
+        return None
+    return x, y, w, h
 
 
 def match_resolution(pred: np.ndarray, gt_shape: tuple[int, int], path: Path, geometry: dict | None = None,

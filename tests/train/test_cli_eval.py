@@ -345,6 +345,28 @@ def test_depth_without_a_sidecar_says_where_the_png_scale_comes_from(tmp_path):
                           "C3VD's encoding is 100/65535")
 
 
+def test_depth_cuts_the_ground_truth_to_predicts_crop_of_an_undistorted_source(tmp_path):
+    """predict without --camera on frames twice the ground truth's size: crop [4, 0, 24, 24] of
+    a 24x32 source is the ground truth's box (2, 0, 12, 12)."""
+    depths = write_c3vd_clip(tmp_path / "gt")
+    preds = [cv2.resize(d[:, 2:14], (6, 6), interpolation=cv2.INTER_AREA) * 0.5 for d in depths]
+    out = write_predict_folder(tmp_path / "p", preds, fmt="npy",
+                               frames={"size": [6, 6], "source_size": [24, 32], "crop": [4, 0, 24, 24],
+                                       "undistorted": False})
+    result = invoke("depth", "--gt", tmp_path / "gt", "--pred", out, "--json")
+    assert result.exit_code == 0, result.output
+    assert ("note: ground truth cut to [2, 0, 12, 12] (x, y, w, h), the source's crop [4, 0, 24, 24] that the "
+            "predictions show (predict.json)") in result.stderr
+    assert "note: 3 predictions of (6, 6) resized to the ground truth's (12, 12) (bilinear" in result.stderr
+    data = json.loads(result.stdout)
+    assert data["files"]["gt_crop"] == [2, 0, 12, 12] and data["files"]["resized"]["to"] == [12, 12]
+    options = m.DepthOptions(max_depth=100.0)
+    expected = m.aggregate_depth([m.depth_frame_metrics(d[:, 2:14], cv2.resize(p.astype(np.float32).astype(np.float64),
+                                                                               (12, 12)), options)
+                                  for d, p in zip(depths, preds)], options)["overall"]
+    assert data["overall"]["abs_rel"] == pytest.approx(expected["abs_rel"], rel=1e-9)
+
+
 def test_depth_refuses_a_predict_json_that_is_not_predicts(tmp_path):
     depths = write_c3vd_clip(tmp_path / "gt", n=1)
     out = write_predict_folder(tmp_path / "p", depths)

@@ -274,6 +274,29 @@ def test_depth_scores_what_predict_wrote_without_extra_flags(setup, tmp_path: Pa
     assert json.loads(resized.stdout)["files"]["resized"]["to"] == [2 * SIZE, 2 * SIZE]
 
 
+def test_depth_scores_predict_on_wide_images_against_the_full_ground_truth(setup, tmp_path: Path):
+    """Images 80x64 (the store's frames with 8 px borders): predict crops the centre square, and
+    depth cuts the 64x80 ground truth to that crop, as predict.json records it."""
+    clip = setup["store"].clip(setup["store"].clip_ids()[0])
+    images, gt = tmp_path / "images", tmp_path / "gt"
+    images.mkdir(), gt.mkdir()
+    for i, (frame, d) in enumerate(zip(clip.read("rgb", slice(0, 3)), clip.read("depth", slice(0, 3)))):
+        wide = cv2.copyMakeBorder(frame, 0, 0, 8, 8, cv2.BORDER_CONSTANT)
+        cv2.imwrite(str(images / f"frame_{i}.png"), cv2.cvtColor(wide, cv2.COLOR_RGB2BGR))
+        np.save(gt / f"{i:04d}.npy", cv2.copyMakeBorder(d, 0, 0, 8, 8, cv2.BORDER_CONSTANT))  # 0 = unknown
+    out = tmp_path / "p"
+    made = invoke("predict", "--checkpoint", setup["checkpoint"], "--images", images, "--out", out, "--size", SIZE,
+                  "--device", "cpu", "--no-video")
+    assert made.exit_code == 0, made.output
+    frames = json.loads((out / "predict.json").read_text())["frames"]
+    assert frames["crop"] == [8, 0, 64, 64] and frames["source_size"] == [64, 80] and not frames["undistorted"]
+    result = invoke("depth", "--gt", gt, "--format", "npy", "--pred", out, "--json")
+    assert result.exit_code == 0, result.output
+    assert "note: ground truth cut to [8, 0, 64, 64] (x, y, w, h)" in result.stderr
+    data = json.loads(result.stdout)
+    assert data["files"]["gt_crop"] == [8, 0, 64, 64] and data["files"]["resized"] is None
+
+
 # --- bad input ------------------------------------------------------------------------------------
 
 

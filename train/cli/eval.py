@@ -282,16 +282,22 @@ def evaluate_depth_folders(
 ) -> dict:
     """Pair the folders' files by frame number, evaluate every frame, aggregate (per clip: `clip`,
     by default the ground-truth folder's name). Predictions of another size are resized onto
-    the ground truth where `geometry` allows it (prism.train.depth_io.match_resolution);
-    result["files"]["resized"] records it ({"from", "to", "interpolation", "n_frames"} or None)."""
+    the ground truth where `geometry` allows it (prism.train.depth_io.match_resolution), after
+    cutting the ground truth to the crop predict's frames show (depth_io.ground_truth_crop);
+    result["files"]["resized"] ({"from", "to", "interpolation", "n_frames"}) and
+    ["gt_crop"] ([x, y, w, h] in ground-truth pixels) record it (None where not done)."""
     pred_format = pred_format or depth_io.detect_prediction_format(pred_dir)
     pairs = depth_io.pair_depth_files(gt_dir, pred_dir, gt_format, pred_format)
     clip = clip or Path(gt_dir).resolve().name
     frames = []
-    resized = None
+    resized = gt_crop = None
     for pair in pairs:
         gt = depth_io.load_depth(pair.gt, gt_format, png_scale)
         pred = depth_io.load_depth(pair.pred, pred_format, png_scale)
+        box = depth_io.ground_truth_crop(gt.shape, geometry) if pred.shape != gt.shape else None
+        if box is not None:  # the prediction shows this part of the ground truth only
+            x, y, w, h = box
+            gt, gt_crop = gt[y:y + h, x:x + w], list(box)
         if pred.shape != gt.shape:
             shape = list(pred.shape)
             pred = depth_io.match_resolution(pred, gt.shape, pair.pred, geometry, pair.gt)
@@ -313,6 +319,7 @@ def evaluate_depth_folders(
         "png_scale": png_scale,
         "n_pairs": len(pairs),
         "resized": resized,
+        "gt_crop": gt_crop,
     }
     result["per_frame"] = [f.to_dict() for f in frames]
     return result
@@ -424,12 +431,14 @@ def depth(
 
     Resolution: a prediction of another size than the ground truth is resized to it,
     bilinearly, as Monodepth2's evaluation (the C3VD protocol) does; a note line and the JSON
-    (files.resized) say so. A resize is right only when both show the same view, so a
-    prediction of another aspect ratio (prism-eval predict stores a centre square crop of the
-    source; C3VD frames are 1350x1080) or of undistorted frames (predict.json: a camera was
-    given; C3VD ground truth is on the distorted image) is refused: evaluate those with
-    `prism-eval run` on a store ingested with the ground truth, which holds depth on the
-    stored frames.
+    (files.resized) say so. A resize is right only when both show the same view. predict
+    stores a centre square crop of the source (C3VD frames are 1350x1080): when predict.json
+    records that crop, the frames were not undistorted (no --camera) and the ground truth is
+    the source frame at any size, the ground truth is cut to that crop first (a note line,
+    files.gt_crop) and only the part the prediction shows is scored. Otherwise a prediction of
+    another aspect ratio, or of undistorted frames (C3VD ground truth is on the distorted
+    image), is refused: evaluate those with `prism-eval run` on a store ingested with the
+    ground truth, which holds depth on the stored frames.
     """
     options = metrics.DepthOptions(
         max_depth=max_depth, min_depth=min_depth, scaling=parse_scaling(scaling)
@@ -445,6 +454,9 @@ def depth(
     if sidecar_note:
         typer.echo(f"note: {sidecar_note}", err=True)
     resized = result["files"]["resized"]
+    if result["files"]["gt_crop"]:
+        typer.echo(f"note: ground truth cut to {result['files']['gt_crop']} (x, y, w, h), the source's crop "
+                   f"{folder.geometry['crop']} that the predictions show (predict.json)", err=True)
     if resized:
         typer.echo(f"note: {plural(resized['n_frames'], 'prediction')} of {tuple(resized['from'])} resized to the "
                    f"ground truth's {tuple(resized['to'])} (bilinear, as the C3VD / Monodepth2 evaluation does)",
