@@ -8,7 +8,9 @@ Layout::
       json_files/Seq_003_35920_frame_0.json     the same folds as polylines (not read)
 
 Label-map numbers are not zero-padded and are sorted numerically. Only the 255 pixels are fold
-edges; tool pixels are ignored (they are not edges, and their values are inconsistent).
+edges; tool pixels (127-129: the values vary with the annotation tool's antialiasing) are not
+edges, they mark the instrument: the clip's valid mask leaves them out, where the overlay rules
+would box a static bright instrument out with the tissue around it.
 A clip without `segm_maps/` (the hidden test set) is ingested without labels. Clips sit under
 a split folder (`train` / `valid`, recorded as the clip's split) or directly under the root.
 
@@ -34,6 +36,8 @@ log = logging.getLogger(__name__)
 
 DATASET = "segcol"
 FOLD_EDGE = 255
+#: Label values of instrument pixels.
+TOOL_VALUES = (127, 129)
 SPLIT_FOLDERS = ("train", "valid", "val", "test")
 
 _FRAME = re.compile(r"frame_(\d+)\.png", re.I)
@@ -69,14 +73,15 @@ class SegColClip(ClipSource):
         frames, labels = self._numbered()
         for n, path in frames.items():
             rgb = read_rgb(path)
-            edge = None
+            edge = tool = None
             if labels:
                 label = read_grey(labels[n])
                 if label.shape != rgb.shape[:2]:
                     raise InputError(labels[n], f"{label.shape[1]}x{label.shape[0]} label map, frame is "
                                                 f"{rgb.shape[1]}x{rgb.shape[0]}")
                 edge = (label == FOLD_EDGE).astype(np.uint8)
-            yield SourceFrame(n, rgb, edge_label=edge)
+                tool = ((label >= TOOL_VALUES[0]) & (label <= TOOL_VALUES[1])).astype(np.uint8)
+            yield SourceFrame(n, rgb, edge_label=edge, tool=tool if tool is not None and tool.any() else None)
 
 
 def find_clips(root: Path) -> list[tuple[Path, str | None]]:

@@ -45,6 +45,8 @@ class SourceFrame:
         depth: float32 (H, W) z-depth in mm, 0 = unknown; None when the dataset has none.
         occlusion: (H, W), nonzero where the ground truth is occluded; or None.
         edge_label: (H, W), nonzero on annotated fold edges; or None.
+        tool: (H, W), nonzero on annotated instruments (SegCol's labels); or None. Not stored:
+            the clip's valid mask leaves out every pixel a tool covers in some frame.
         pose: float64 (4, 4) camera-to-world, mm; or None.
         yuv: a video frame's 4:2:0 planes (`prism.pipeline.decode.Yuv420`), which ingest
             resamples before converting to RGB; or None.
@@ -57,6 +59,7 @@ class SourceFrame:
     edge_label: np.ndarray | None = None
     pose: np.ndarray | None = None
     yuv: Yuv420 | None = None
+    tool: np.ndarray | None = None
 
     def __post_init__(self):
         if self.rgb is None and self.yuv is None:

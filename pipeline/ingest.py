@@ -81,7 +81,9 @@ MIN_CAMERA_COVERAGE = 0.10
 #: not with what ingest writes. tests/pipeline/test_ingest_content.py pins the stored bytes per
 #: format, so a change of them without a bump fails there.
 #: 1: C3VD's renderer stretch matrix, the valid-mask rules recorded (issue 16).
-INGEST_FORMAT = 1
+#: 2: SegCol's tool labels (127-129) mask the instrument and are never overlays (issue 19): a
+#:    labelled clip's valid mask and `valid_mask` record change (`tool_fraction`).
+INGEST_FORMAT = 2
 
 
 #: `--target` by name: the PRISM authors' normalised K, or the source camera's own focal length.
@@ -416,7 +418,7 @@ class _ClipWriter:
         if self._previous is not None and is_repeat(self._previous, rgb):
             self.frozen.append(n)
         elif n < MASK_EVERY_FRAME or n % MASK_STRIDE == 0:
-            self.mask.add(rgb)
+            self.mask.add(rgb, None if frame.tool is None else self.plan.label(frame.tool))
         self._previous = rgb
         self.background.put(self.rgb, rgb)
         for writer, value, name in ((self.depth, frame.depth, "depth"), (self.occlusion, frame.occlusion, "occlusion"),

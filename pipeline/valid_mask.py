@@ -22,6 +22,11 @@ place across videos, so they are found in each clip's own frames, in one streami
     compression and resampling halo around it.
   * Overlays are only looked for when the clip moves: with too few distinct frames, or most
     of the field static, "never changes" means nothing and only the field is used.
+- tools: where a dataset labels its instruments (SegCol), a labelled pixel is never an overlay
+  candidate (a static bright instrument is bright, colourless and still, and its overlay box
+  took the tissue around it), and pixels labelled tool in at least TOOL_MIN_SHARE of the frames
+  are left out of the mask: the instrument itself, not its box. (The mask is one per clip: a
+  tool crossing the view is left in where it passes.)
 """
 
 from __future__ import annotations
@@ -33,6 +38,9 @@ import cv2
 import numpy as np
 
 log = logging.getLogger(__name__)
+
+#: A pixel labelled tool in at least this share of a clip's frames is left out of its mask.
+TOOL_MIN_SHARE = 0.5
 
 
 @dataclass(frozen=True)
@@ -89,11 +97,17 @@ class ValidMaskAccumulator:
         self._lo = np.full((height, width, 3), 255, np.uint8)
         self._hi = np.zeros((height, width, 3), np.uint8)
         self.frames = 0
+        self._tool_count: np.ndarray | None = None  # frames in which each pixel is a labelled tool
 
-    def add(self, rgb: np.ndarray) -> None:
-        """Add one stored frame, (H, W, 3) uint8 (skip frozen repeats: they carry no motion)."""
+    def add(self, rgb: np.ndarray, tool: np.ndarray | None = None) -> None:
+        """Add one stored frame, (H, W, 3) uint8 (skip frozen repeats: they carry no motion),
+        and its tool label, (H, W) uint8 0/1 at the same size, where the dataset has one."""
         cv2.min(self._lo, rgb, dst=self._lo)
         cv2.max(self._hi, rgb, dst=self._hi)
+        if tool is not None:
+            if self._tool_count is None:
+                self._tool_count = np.zeros(tool.shape, np.uint32)
+            self._tool_count += tool != 0
         self.frames += 1
 
     def finish(self, geometric_valid: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
@@ -115,7 +129,10 @@ class ValidMaskAccumulator:
               inside the field, and the 5.3% outside it is overlay on the edge cut away with
               its sliver, not scene the scope does not see);
             - overlay_fraction: overlay pixels inside that field; the valid share is
-              field_fraction - overlay_fraction;
+              field_fraction - overlay_fraction (- tool_fraction);
+            - tool_fraction, tool_min_share (only where tools were labelled): the labelled
+              instrument inside the field, left out of the mask, and the share of frames a
+              pixel must be tool in for that;
             - static_fraction: share of the field that never changes; overlays: "detected"
               or why they were not looked for; frames: distinct frames seen; rules: the
               thresholds (`MaskRules`).
@@ -128,6 +145,10 @@ class ValidMaskAccumulator:
                                                 "overlays": "no frames"}
         lit = _channel_max(self._hi) > r.field_threshold
         static = _channel_max(cv2.absdiff(self._hi, self._lo)) <= r.static_range
+        tools = None
+        if self._tool_count is not None:
+            static &= self._tool_count == 0  # a labelled instrument is never an overlay
+            tools = self._tool_count >= TOOL_MIN_SHARE * self.frames
         field = self._field(lit) & geom
         field_px = max(int(field.sum()), 1)
         static_fraction = float((static & (field != 0)).sum()) / field_px
@@ -148,6 +169,8 @@ class ValidMaskAccumulator:
         # scene with the black outside (compression, bilinear resampling).
         field = cv2.erode(field, np.ones((3, 3), np.uint8))
         valid = (field != 0) & (overlay == 0)
+        if tools is not None:
+            valid &= ~tools
         info = {
             "frames": self.frames,
             "field_fraction": round(float(field.mean()), 6),
@@ -158,6 +181,9 @@ class ValidMaskAccumulator:
             # default shows in the store fingerprint, not only in the code).
             "rules": asdict(r),
         }
+        if tools is not None:  # only with tool labels: other clips' records stay as they were
+            info["tool_fraction"] = round(float((tools & (field != 0)).mean()), 6)
+            info["tool_min_share"] = TOOL_MIN_SHARE
         return valid.astype(np.uint8), info
 
     @staticmethod

@@ -53,7 +53,10 @@ MACHINE_ATTRS = ("source", "source_stat")
 #: the store recipe, issue 16): with them dropped the digest is f03b8862... again (5c4584f3...).
 #: Each clip then recorded `ingest_format` 1 (INGEST_FORMAT): only that attribute changed.
 #: The digest is pinned per INGEST_FORMAT: a change of the stored bytes must bump it.
-PINNED_DIGESTS = {1: "5dbf2c7dbe8c414c4430ae74b523649eb6604984e2a7aabbd11b8b7a3701a2d7"}
+#: Format 2 (SegCol's tool labels mask the instrument; the synthetic SegCol clip has no tool
+#: pixels): only the recorded `ingest_format` changed, the store digest at 1 was still 5dbf2c7d....
+PINNED_DIGESTS = {1: "5dbf2c7dbe8c414c4430ae74b523649eb6604984e2a7aabbd11b8b7a3701a2d7",
+                  2: "90584643f146c10f8c79e4e02a94e7d179d391c0a7d437678c218194d99b1b93"}
 PINNED_VERSIONS = {"av": "18.1.1", "cv2": "5.1.0", "numpy": "2.4.6", "zarr": "3.1.6", "numcodecs": "0.16.6"}
 
 

@@ -56,6 +56,14 @@ def test_real_segcol_clips_ingest_with_their_fold_labels(shared_data, tmp_path):
             assert not np.array_equal(stored, plan.label(label > 0))  # the tools are not edges
         frame = cv2.cvtColor(cv2.imread(str(folder / "imgs" / "frame_0000.png")), cv2.COLOR_BGR2RGB)
         np.testing.assert_array_equal(clip.read("rgb", 0), plan.rgb(frame))
+        # The labelled instrument is masked where it stays (tool in every frame here), and is
+        # not an overlay: Seq_015_42000's static bright tool was boxed out as one (4.2% of the
+        # frame at 288 px, tissue with it) before its labels were used.
+        maps = [cv2.imread(str(p), cv2.IMREAD_UNCHANGED) for p in sorted((folder / "segm_maps").glob("*.png"))]
+        tool = np.logical_and.reduce([plan.label((m >= 127) & (m <= 129)) != 0 for m in maps])
+        assert tool.any() and not clip.read("valid")[tool].any()
+        assert clip.attrs["valid_mask"]["tool_fraction"] > 0.02
+        assert clip.attrs["valid_mask"]["overlay_fraction"] < 0.02
     assert tools_seen
 
 
