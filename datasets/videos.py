@@ -6,6 +6,12 @@ camera YAML, `prism.pipeline.cameras.load_camera_yaml`) describes the full frame
 rescaled to videos of another size with the same aspect ratio. Without a camera the frames
 are cropped and resized but not undistorted, and the stored K is nominal (say so loudly:
 depth and pose training need the true one).
+
+Framing (ingest options, `prism.pipeline.ingest.IngestOptions`): `--region left|right|x,y,w,h`
+takes the part of each frame that is the image (a side-by-side RGB|depth video's half) before
+the crop, and the camera then describes that region; the stored pinhole defaults to the
+camera's own focal length (`--target source`), since any camera may be narrower than the
+paper's wide target.
 """
 
 from __future__ import annotations

@@ -10,9 +10,11 @@ What a recipe holds, all taken from the clip's attributes as ingest and maps rec
 
 - `n_frames`, `source_hash`: the clip's length and the sha256 of its source files;
 - `size`, `crop`, `crop_rule`: stored side (pixels), the crop of the source frame
-  ([x, y, w, h] in source pixels) and the `--crop` rule that chose it;
+  ([x, y, w, h] in source pixels of the full frame, so inside any `--region`) and the `--crop`
+  rule that chose it;
 - `camera`, `target_camera`: the source camera the frames were undistorted with (the
-  dataset's or `--camera`) and the stored image's pinhole, as `camera.to_dict()`;
+  dataset's or `--camera`) and the stored image's pinhole (what `--target` chose), as
+  `camera.to_dict()`;
 - `max_frames`, `target_fps`: the frame selection (`--max-frames`, `--target-fps`);
 - `valid_mask`: what the valid-mask rules found (field and overlay fractions) and, where
   recorded, the rules' thresholds;

@@ -184,3 +184,10 @@ def test_a_malformed_region_is_refused_in_one_line(side_by_side, tmp_path, value
 def test_a_region_is_refused_for_the_papers_datasets(tmp_path):
     result = ingest("hyperkvasir", "--root", tmp_path, "--out", tmp_path / "s.zarr", "--region", "left")
     assert_only_error_line(result, "--region", "is for `videos`")
+
+
+def test_crop_auto_looks_for_the_field_inside_the_region_only(side_by_side, tmp_path):
+    result, out = _region(side_by_side, tmp_path, "auto", "--region", "right", "--crop", "auto")
+    assert result.exit_code == 0, result.stderr
+    x0, y0, w, h = Store(out).clip("videos-sbs").attrs["crop"]
+    assert x0 >= W and x0 + w <= 2 * W and (w, h) == (H, H)  # inside the right half
