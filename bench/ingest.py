@@ -1,38 +1,35 @@
 """Ingest benchmark: ratios measured side by side in one run, on a synthetic Hyper-Kvasir-like set.
 
-    python bench/ingest.py [--clips 4] [--frames 250] [--repeat 3] [--work DIR] [--h264] [--hd]
+    python bench/ingest.py [--clips 4] [--frames 250] [--repeat 3] [--work DIR] [--h264] [--no-hd]
 
 Measures, on the same 720x576 AVI files (MPEG-4 Part 2, yuv420p, about 15 Mbit/s: the sensor
-noise of the synthetic frames), wall time and CPU time (all threads and worker processes):
-- decode-only floor: PyAV decoding every frame with the thread settings of the ingest it is
-  compared with (`thread_type` AUTO, `decoder_threads(1)` = FFmpeg's thread count), no
-  conversion; the same plus the RGB conversion (info); and with one decoder thread (info);
-- ingest `--workers 1` (in this process, FFmpeg's decoder threads, stages overlapped on
-  threads): frames/s end to end, hashing and planning included; target: ingest time <= 1.5x
-  decode-only;
+noise of the synthetic frames) and on an EndoMapper-like HD set (2 clips x 200 frames at
+1440x1080, 50 fps MPEG-4 `.mov`, Kannala-Brandt calibration; `--no-hd` leaves it out), wall time
+and CPU time (all threads of this process and its finished worker processes: getrusage), and
+checks (issue 21; "met"/"missed" printed and in the JSON's `checks`):
+- CPU: ingest `--workers 1 --threads 1` (one decoder thread, stages overlapped on threads, as
+  the CLI runs it) CPU-seconds per stored frame over decode-only's CPU-seconds per frame on the
+  same files with one decoder thread (PyAV, `thread_type` AUTO, `thread_count` 1, no
+  conversion): target <= 2.0x on the 720x576 set, <= 1.5x on the HD set. CPU time is what a
+  job costs whatever else runs on the machine; wall time is not;
+- scaling: `--workers 2` vs `--workers 1`, both `--threads 1` (one decoder thread per job, no
+  over-subscription; the pool's start-up included): wall-time ratio, target >= 1.7x. A wall
+  figure: load from elsewhere lowers it. Printed beside it (info): the pool's start-up, the
+  bound `min(2, cores) / cores one worker keeps busy`, and the same pair with each job's stages
+  one after another (`overlap=False`: one core a job);
 - the reference preparation (cv2.VideoCapture decode, every frame written as JPEG, re-read,
   centre-cropped and resized to 576 then 288, written as JPEG again, re-read, cv2.undistort per
   frame, written as PNG): target: ingest >= 3x faster end to end;
-- `--workers 2` vs `--workers 1` (pool start-up included; the defaults: one decoder thread per
-  worker): target >= 1.7x on 2 cores. It can only be reached where one worker leaves cores idle:
-  the speed-up is bounded by min(2, cores) / (cores one worker can keep busy: the CPU of its
-  threads over that of its busiest thread, sampled per thread), printed beside it, as is the
-  pool's start-up. Also the comparison with one thread per job (`--threads 1`, stages one after
-  another: a worker uses one core), `--workers 2` vs `--workers 1` both so;
-- ingest CPU per frame vs decode-only CPU per frame: the time ratio a machine whose cores are
-  all busy in both runs tends to (info);
 - peak memory (max RSS of a fresh process) ingesting one clip 10x longer than another:
   target <= 1.2x;
-- with `--h264`, ingest time vs decode-only on the same set re-encoded as H.264 (libx264, crf
-  18), for information: Hyper-Kvasir does not document its codec, and the ratio depends on how
-  much decoding costs against ingest's own work;
-- with `--hd`, the same on an EndoMapper-like set (2 clips x 200 frames at 1440x1080, 50 fps
-  MPEG-4 `.mov`, Kannala-Brandt calibration), for information: the 1080 px crop is
-  pre-downscaled before the remap, the work an SD set never does.
+- info: ingest `--workers 1` with its default threads (FFmpeg's choice) against decode-only
+  with the same thread settings, wall time, on both sets; with `--h264`, the same on the SD set
+  re-encoded as H.264 (libx264, crf 18): Hyper-Kvasir does not document its codec.
 
 Runs are interleaved (a burst of load elsewhere hits every variant alike) and each figure is the
-median of `--repeat` runs. Results are printed and written as JSON to bench/out/ingest.json.
-Timings are this machine's; the ratios are what to compare.
+median of `--repeat` runs; the load average before and after is printed. Results are printed and
+written as JSON to bench/out/ingest.json. Timings are this machine's; the ratios are what to
+compare.
 """
 
 from __future__ import annotations
@@ -177,8 +174,9 @@ def reference_preparation(videos: list[Path], work: Path) -> tuple[int, float]:
     return n, time.perf_counter() - start
 
 
-def thread_cpu(root: Path, store: Path, interval: float = 0.005) -> dict[str, float]:
-    """CPU ms per frame of each thread of an in-process `--workers 1` ingest (Linux: sampled from
+def thread_cpu(root: Path, store: Path, threads: int | None = None, interval: float = 0.005) -> dict[str, float]:
+    """CPU ms per frame of each thread of an in-process `--workers 1 --threads threads` ingest
+    (None: its default; Linux: sampled from
     /proc/self/task; the sampler's own thread left out), by thread name; {} elsewhere.
 
     The busiest thread bounds how fast one worker can go whatever the cores; total / busiest is
@@ -212,7 +210,7 @@ def thread_cpu(root: Path, store: Path, interval: float = 0.005) -> dict[str, fl
     sampler.start()
     time.sleep(10 * interval)
     before = {tid: seconds for tid, (_, seconds) in cpu.items()}
-    summary = run_ingest(sources, store, IngestOptions(size=288), workers=1)
+    summary = run_ingest(sources, store, IngestOptions(size=288), workers=1, threads=threads)
     time.sleep(10 * interval)
     stop.set()
     sampler.join()
@@ -299,6 +297,44 @@ def peak_memory_kb(root: Path, store: Path) -> tuple[int, int]:
     return int(kb), int(frames)
 
 
+#: Issue 21's targets: (value key, comparison, bound).
+TARGETS = {
+    "ingest_cpu_vs_decode_only_cpu_t1": ("<=", 2.0),
+    "ingest_cpu_vs_decode_only_cpu_t1_hd": ("<=", 1.5),
+    "speedup_workers_2_vs_1_t1": (">=", 1.7),
+    "speedup_vs_reference": (">=", 3.0),
+    "memory_long_vs_short": ("<=", 1.2),
+}
+
+#: What each ratio is, printed beside it.
+LABELS = {
+    "ingest_cpu_vs_decode_only_cpu_t1": "CPU/frame, one decoder thread, 720x576",
+    "ingest_cpu_vs_decode_only_cpu_t1_hd": "CPU/frame, one decoder thread, 1440x1080",
+    "speedup_workers_2_vs_1_t1": "wall, --threads 1 both",
+    "speedup_vs_reference": "wall",
+    "memory_long_vs_short": "peak RSS",
+    "speedup_workers_2_vs_1_t1_bound": "info: min(2, cores) / cores one --threads 1 worker keeps busy",
+    "speedup_workers_2_vs_1_t1_less_pool_startup": "info: the pool's start-up taken off --workers 2",
+    "speedup_workers_2_vs_1_serial": "info: --threads 1, stages one after another",
+    "ingest_time_vs_decode_only": "info: wall, FFmpeg's threads both, 720x576",
+    "ingest_time_vs_decode_only_hd": "info: wall, FFmpeg's threads both, 1440x1080",
+    "ingest_cpu_vs_decode_only_cpu": "info: CPU/frame, FFmpeg's threads both, 720x576",
+    "ingest_cpu_vs_decode_only_cpu_hd": "info: CPU/frame, FFmpeg's threads both, 1440x1080",
+    "ingest_time_vs_decode_only_h264": "info: wall, the 720x576 set as H.264",
+}
+
+
+def check(ratios: dict[str, float]) -> dict[str, dict]:
+    """{ratio: {value, target, met}} for the targets among `ratios` (a missing set: not run)."""
+    checks = {}
+    for key, (op, bound) in TARGETS.items():
+        if key in ratios:
+            value = ratios[key]
+            checks[key] = {"value": value, "target": f"{op} {bound}",
+                           "met": bool(value <= bound if op == "<=" else value >= bound)}
+    return checks
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--clips", type=int, default=4)
@@ -308,8 +344,8 @@ def main() -> None:
     parser.add_argument("--work", type=Path, default=None, help="working folder (default: a temporary one)")
     parser.add_argument("--h264", action="store_true",
                         help="also time decode-only and ingest on an H.264 copy of the set (info)")
-    parser.add_argument("--hd", action="store_true",
-                        help="also time decode-only and ingest on an EndoMapper-like set at 1440x1080 (info)")
+    parser.add_argument("--hd", action=argparse.BooleanOptionalAction, default=True,
+                        help="also measure the EndoMapper-like set at 1440x1080 (its CPU target; default: on)")
     args = parser.parse_args()
     work = args.work or Path(tempfile.mkdtemp(prefix="prism-bench-ingest-"))
     work.mkdir(parents=True, exist_ok=True)
@@ -318,17 +354,18 @@ def main() -> None:
         print(f"writing {args.clips} clips x {args.frames} frames at {SIZE[0]}x{SIZE[1]} to {raw} ...", flush=True)
         write_dataset("hyperkvasir", raw, args.clips, args.frames, SIZE, seed=0, source=bench_source)
     videos = _videos(raw)
-    results: dict = {"cpus": os.cpu_count(), "clips": len(videos), "frame_size": list(SIZE), "stored_size": 288}
+    results: dict = {"cpus": os.cpu_count(), "clips": len(videos), "frame_size": list(SIZE), "stored_size": 288,
+                     "load_average_before": list(os.getloadavg())}
 
     # Interleaved repeats, the median of each: a burst of load elsewhere on the machine hits all
     # measurements alike instead of one of them.
     w1_threads = decoder_threads(1)
     variants = {
         "decode_only": lambda: decode_only(videos, rgb=False, threads=w1_threads),
-        "decode_rgb": lambda: decode_only(videos, rgb=True, threads=w1_threads),
         "decode_only_t1": lambda: decode_only(videos, rgb=False, threads=1),
         "ingest_w1": lambda: ingest_once(raw, work / "w1.zarr", 1),
-        "ingest_w2": lambda: ingest_once(raw, work / "w2.zarr", 2),
+        "ingest_w1_t1": lambda: ingest_once(raw, work / "w1.zarr", 1, threads=1),
+        "ingest_w2_t1": lambda: ingest_once(raw, work / "w2.zarr", 2, threads=1),
         "ingest_w1_serial": lambda: ingest_once(raw, work / "w1.zarr", 1, threads=1, overlap=False),
         "ingest_w2_serial": lambda: ingest_once(raw, work / "w2.zarr", 2, threads=1, overlap=False),
     }
@@ -345,7 +382,10 @@ def main() -> None:
             write_dataset("endomapper", hd_root, 2, 200, HD_SIZE, seed=0, source=bench_source)
         hd_videos = sorted(hd_root.rglob("*.mov"))
         variants["decode_only_hd"] = lambda: decode_only(hd_videos, rgb=False, threads=w1_threads)
+        variants["decode_only_t1_hd"] = lambda: decode_only(hd_videos, rgb=False, threads=1)
         variants["ingest_w1_hd"] = lambda: ingest_once(hd_root, work / "w1_hd.zarr", 1, dataset="endomapper")
+        variants["ingest_w1_t1_hd"] = lambda: ingest_once(hd_root, work / "w1_hd.zarr", 1, threads=1,
+                                                          dataset="endomapper")
     timings: dict[str, list[tuple[int, float, float]]] = {k: [] for k in variants}
     for _ in range(args.repeat):
         for key, run in variants.items():
@@ -361,10 +401,10 @@ def main() -> None:
     results["pool_startup_2_workers"] = {"seconds": statistics.median(t for t, _ in startups),
                                          "cpu_seconds": statistics.median(c for _, c in startups)}
     results["cpu_ms_per_frame"] = stage_breakdown(videos[0], work)
-    results["w1_thread_cpu_ms_per_frame"] = threads = thread_cpu(raw, work / "w1.zarr")
-    # How many cores one worker can keep busy (total / busiest thread), at most the machine's.
-    results["w1_parallelism"] = sum(threads.values()) / max(threads.values()) if threads else float("nan")
-    results["load_average"] = list(os.getloadavg())
+    results["w1_t1_thread_cpu_ms_per_frame"] = threads = thread_cpu(raw, work / "w1.zarr", threads=1)
+    # How many cores one `--threads 1` worker can keep busy (total / busiest thread): a figure
+    # of the job, not of the load elsewhere, unlike its CPU over wall time.
+    results["w1_t1_parallelism"] = sum(threads.values()) / max(threads.values()) if threads else float("nan")
     shutil.rmtree(work / "reference", ignore_errors=True)
     n, t = reference_preparation(videos, work / "reference")
     results["reference_fps"] = n / t
@@ -378,36 +418,34 @@ def main() -> None:
     kb_long, f_long = peak_memory_kb(long_, work / "m2.zarr")
     results.update(memory_short_mb=kb_short / 1024, memory_long_mb=kb_long / 1024,
                    memory_frames=[f_short, f_long])
+    results["load_average_after"] = list(os.getloadavg())
 
     cpus = os.cpu_count() or 1
     fps, cpu_ms = (lambda key: results[f"{key}_fps"]), (lambda key: results[f"{key}_cpu_ms_per_frame"])
-    w2_seconds_less_startup = results["frames"] / fps("ingest_w2") - results["pool_startup_2_workers"]["seconds"]
+    w2_seconds_less_startup = results["frames"] / fps("ingest_w2_t1") - results["pool_startup_2_workers"]["seconds"]
     ratios = {
-        "ingest_time_vs_decode_only": fps("decode_only") / fps("ingest_w1"),
-        "ingest_time_vs_decode_rgb": fps("decode_rgb") / fps("ingest_w1"),
-        "ingest_cpu_vs_decode_only_cpu": cpu_ms("ingest_w1") / cpu_ms("decode_only"),
+        "ingest_cpu_vs_decode_only_cpu_t1": cpu_ms("ingest_w1_t1") / cpu_ms("decode_only_t1"),
+        "speedup_workers_2_vs_1_t1": fps("ingest_w2_t1") / fps("ingest_w1_t1"),
+        "speedup_workers_2_vs_1_t1_bound": min(2, cpus) / min(cpus, results["w1_t1_parallelism"]),
+        "speedup_workers_2_vs_1_t1_less_pool_startup": results["frames"] / w2_seconds_less_startup
+        / fps("ingest_w1_t1"),
+        "speedup_workers_2_vs_1_serial": fps("ingest_w2_serial") / fps("ingest_w1_serial"),
         "speedup_vs_reference": fps("ingest_w1") / results["reference_fps"],
-        "speedup_workers_2_vs_1": fps("ingest_w2") / fps("ingest_w1"),
-        "speedup_workers_2_vs_1_bound": min(2, cpus) / min(cpus, results["w1_parallelism"]),
-        "speedup_workers_2_vs_1_one_thread_per_job": fps("ingest_w2_serial") / fps("ingest_w1_serial"),
-        "speedup_workers_2_vs_1_less_pool_startup": results["frames"] / w2_seconds_less_startup / fps("ingest_w1"),
         "memory_long_vs_short": kb_long / kb_short,
+        "ingest_time_vs_decode_only": fps("decode_only") / fps("ingest_w1"),
+        "ingest_cpu_vs_decode_only_cpu": cpu_ms("ingest_w1") / cpu_ms("decode_only"),
     }
+    if args.hd:
+        ratios["ingest_cpu_vs_decode_only_cpu_t1_hd"] = cpu_ms("ingest_w1_t1_hd") / cpu_ms("decode_only_t1_hd")
+        ratios["ingest_time_vs_decode_only_hd"] = fps("decode_only_hd") / fps("ingest_w1_hd")
+        ratios["ingest_cpu_vs_decode_only_cpu_hd"] = cpu_ms("ingest_w1_hd") / cpu_ms("decode_only_hd")
     if args.h264:
         ratios["ingest_time_vs_decode_only_h264"] = fps("decode_only_h264") / fps("ingest_w1_h264")
-    if args.hd:
-        ratios["ingest_time_vs_decode_only_hd"] = fps("decode_only_hd") / fps("ingest_w1_hd")
-    targets = {"ingest_time_vs_decode_only": "<= 1.5", "ingest_time_vs_decode_rgb": "(info)",
-               "ingest_cpu_vs_decode_only_cpu": "(info)", "speedup_vs_reference": ">= 3",
-               "speedup_workers_2_vs_1": ">= 1.7",
-               "speedup_workers_2_vs_1_bound": "(info: min(2, cores) / cores one worker can use)",
-               "speedup_workers_2_vs_1_one_thread_per_job": "(info)",
-               "speedup_workers_2_vs_1_less_pool_startup": "(info)", "memory_long_vs_short": "<= 1.2",
-               "ingest_time_vs_decode_only_h264": "(info: the same set as H.264)",
-               "ingest_time_vs_decode_only_hd": "(info: 1440x1080 EndoMapper-like, Kannala-Brandt)"}
     results["ratios"] = ratios
+    results["checks"] = checks = check(ratios)
+    before, after = results["load_average_before"][0], results["load_average_after"][0]
     print(f"\n{results['frames']} frames of {SIZE[0]}x{SIZE[1]} -> 288x288, {cpus} CPU(s), "
-          f"load average {results['load_average'][0]:.1f} during the run; medians of {args.repeat} "
+          f"load average {before:.1f} before and {after:.1f} after the run; medians of {args.repeat} "
           "interleaved runs")
     for key in variants:
         print(f"  {key + '_fps':24s} {fps(key):8.1f} frames/s   CPU {cpu_ms(key):5.2f} ms/frame   "
@@ -418,13 +456,15 @@ def main() -> None:
           f"({1e3 * startup['cpu_seconds'] / results['frames']:.2f} ms per frame of this set)")
     print(f"  peak memory: {results['memory_short_mb']:.0f} MB ({f_short} frames), "
           f"{results['memory_long_mb']:.0f} MB ({f_long} frames)")
-    print("  CPU ms per frame by thread, --workers 1: " + ", ".join(
-        f"{k} {v:.2f}" for k, v in results["w1_thread_cpu_ms_per_frame"].items())
-        + f" -> one worker can keep {results['w1_parallelism']:.1f} cores busy")
-    print("  CPU ms per frame by stage (one after another): " + ", ".join(
+    print("  CPU ms per frame by thread, --workers 1 --threads 1: " + ", ".join(
+        f"{k} {v:.2f}" for k, v in threads.items()) + f" -> one worker can keep {results['w1_t1_parallelism']:.1f} "
+        "cores busy")
+    print("  CPU ms per frame by stage (one after another, one decoder thread): " + ", ".join(
         f"{k} {v:.2f}" for k, v in results["cpu_ms_per_frame"].items()))
     for key, value in ratios.items():
-        print(f"  {key:42s} {value:6.2f}   target {targets[key]}")
+        verdict = (f"target {checks[key]['target']}: {'met' if checks[key]['met'] else 'missed'}"
+                   if key in checks else "")
+        print(f"  {key:44s} {value:6.2f}   {verdict:20s} ({LABELS[key]})")
     out = Path(__file__).resolve().parent / "out"
     out.mkdir(exist_ok=True)
     (out / "ingest.json").write_text(json.dumps(results, indent=2))
