@@ -142,7 +142,7 @@ def side_by_side(tmp_path_factory) -> Path:
 
 def _region(side_by_side, tmp_path, name, *extra):
     out = tmp_path / f"{name}.zarr"
-    result = ingest("videos", "--root", side_by_side, "--out", out, "--camera", "none", *extra)
+    result = ingest("videos", "--root", side_by_side, "--out", out, *(("--camera", "none") if "--camera" not in extra else ()), *extra)
     return result, out
 
 
@@ -191,3 +191,16 @@ def test_crop_auto_looks_for_the_field_inside_the_region_only(side_by_side, tmp_
     assert result.exit_code == 0, result.stderr
     x0, y0, w, h = Store(out).clip("videos-sbs").attrs["crop"]
     assert x0 >= W and x0 + w <= 2 * W and (w, h) == (H, H)  # inside the right half
+
+
+def test_a_rerun_of_a_region_with_its_camera_is_skipped_not_stale(side_by_side, tmp_path):
+    """The camera describes the region: the rerun's camera check must read it at the region's
+    size (here of the frame's aspect ratio, where the full frame's size would rescale it)."""
+    camera = save_camera_yaml(PinholeRadTan(W, H // 2, 60.0, 60.0, W / 2 - 0.5, H / 4 - 0.5, k1=-0.05),
+                              tmp_path / "half.yaml")
+    args = ("--region", f"0,0,{W},{H // 2}", "--camera", camera)
+    first, out = _region(side_by_side, tmp_path, "rerun", *args)
+    assert first.exit_code == 0, first.stderr
+    second = ingest("videos", "--root", side_by_side, "--out", out, *args)
+    assert second.exit_code == 0, second.stderr
+    assert "0 ingested (0 frames), 1 skipped" in second.stdout
