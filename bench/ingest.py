@@ -1,6 +1,6 @@
 """Ingest benchmark: ratios measured side by side in one run, on a synthetic Hyper-Kvasir-like set.
 
-    python bench/ingest.py [--clips 4] [--frames 250] [--repeat 3] [--work DIR] [--h264] [--no-hd]
+    python bench/ingest.py [--clips 4] [--frames 250] [--repeat 3] [--work DIR] [--h264] [--no-hd] [--lowres]
 
 Measures, on the same 720x576 AVI files (MPEG-4 Part 2, yuv420p, about 15 Mbit/s: the sensor
 noise of the synthetic frames) and on an EndoMapper-like HD set (2 clips x 200 frames at
@@ -24,7 +24,8 @@ checks (issue 21; "met"/"missed" printed and in the JSON's `checks`):
   target <= 1.2x;
 - info: ingest `--workers 1` with its default threads (FFmpeg's choice) against decode-only
   with the same thread settings, wall time, on both sets; with `--h264`, the same on the SD set
-  re-encoded as H.264 (libx264, crf 18): Hyper-Kvasir does not document its codec.
+  re-encoded as H.264 (libx264, crf 18): Hyper-Kvasir does not document its codec; with
+  `--lowres`, one-thread decoding at half resolution (FFmpeg's `lowres`) against full.
 
 Runs are interleaved (a burst of load elsewhere hits every variant alike) and each figure is the
 median of `--repeat` runs; the load average before and after is printed. Results are printed and
@@ -74,14 +75,18 @@ def _cpu_seconds() -> float:
     return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
-def decode_only(videos: list[Path], rgb: bool, threads: int) -> tuple[int, float, float]:
-    """(frames, wall seconds, CPU seconds) of decoding every video, as ingest's decoder does."""
+def decode_only(videos: list[Path], rgb: bool, threads: int, lowres: int = 0) -> tuple[int, float, float]:
+    """(frames, wall seconds, CPU seconds) of decoding every video, as ingest's decoder does;
+    `lowres` k > 0: FFmpeg's reduced-resolution decoding (width and height / 2**k; MJPEG and
+    MPEG-4 Part 2 support it), which ingest does not use (measured with `--lowres`)."""
     start, cpu, n = time.perf_counter(), _cpu_seconds(), 0
     for path in videos:
         with av.open(str(path)) as container:
             stream = container.streams.video[0]
             stream.thread_type = "AUTO"
             stream.codec_context.thread_count = threads
+            if lowres:
+                stream.codec_context.options = {"lowres": str(lowres)}
             for frame in container.decode(stream):
                 if rgb:
                     frame.to_ndarray(format="rgb24", threads=1)
@@ -321,6 +326,8 @@ LABELS = {
     "ingest_cpu_vs_decode_only_cpu": "info: CPU/frame, FFmpeg's threads both, 720x576",
     "ingest_cpu_vs_decode_only_cpu_hd": "info: CPU/frame, FFmpeg's threads both, 1440x1080",
     "ingest_time_vs_decode_only_h264": "info: wall, the 720x576 set as H.264",
+    "decode_cpu_lowres_vs_full": "info: CPU/frame, one thread, half-resolution decode, 720x576",
+    "decode_cpu_lowres_vs_full_hd": "info: CPU/frame, one thread, half-resolution decode, 1440x1080",
 }
 
 
@@ -344,6 +351,8 @@ def main() -> None:
     parser.add_argument("--work", type=Path, default=None, help="working folder (default: a temporary one)")
     parser.add_argument("--h264", action="store_true",
                         help="also time decode-only and ingest on an H.264 copy of the set (info)")
+    parser.add_argument("--lowres", action="store_true",
+                        help="also time one-thread decoding at half resolution (FFmpeg's lowres 1; info)")
     parser.add_argument("--hd", action=argparse.BooleanOptionalAction, default=True,
                         help="also measure the EndoMapper-like set at 1440x1080 (its CPU target; default: on)")
     args = parser.parse_args()
@@ -369,6 +378,8 @@ def main() -> None:
         "ingest_w1_serial": lambda: ingest_once(raw, work / "w1.zarr", 1, threads=1, overlap=False),
         "ingest_w2_serial": lambda: ingest_once(raw, work / "w2.zarr", 2, threads=1, overlap=False),
     }
+    if args.lowres:
+        variants["decode_only_t1_lowres"] = lambda: decode_only(videos, rgb=False, threads=1, lowres=1)
     if args.h264:
         h264_root = work / "hk_h264"
         print(f"re-encoding the set as H.264 into {h264_root} ...", flush=True)
@@ -383,6 +394,8 @@ def main() -> None:
         hd_videos = sorted(hd_root.rglob("*.mov"))
         variants["decode_only_hd"] = lambda: decode_only(hd_videos, rgb=False, threads=w1_threads)
         variants["decode_only_t1_hd"] = lambda: decode_only(hd_videos, rgb=False, threads=1)
+        if args.lowres:
+            variants["decode_only_t1_lowres_hd"] = lambda: decode_only(hd_videos, rgb=False, threads=1, lowres=1)
         variants["ingest_w1_hd"] = lambda: ingest_once(hd_root, work / "w1_hd.zarr", 1, dataset="endomapper")
         variants["ingest_w1_t1_hd"] = lambda: ingest_once(hd_root, work / "w1_hd.zarr", 1, threads=1,
                                                           dataset="endomapper")
@@ -439,6 +452,10 @@ def main() -> None:
         ratios["ingest_cpu_vs_decode_only_cpu_t1_hd"] = cpu_ms("ingest_w1_t1_hd") / cpu_ms("decode_only_t1_hd")
         ratios["ingest_time_vs_decode_only_hd"] = fps("decode_only_hd") / fps("ingest_w1_hd")
         ratios["ingest_cpu_vs_decode_only_cpu_hd"] = cpu_ms("ingest_w1_hd") / cpu_ms("decode_only_hd")
+    for suffix in ("", "_hd"):
+        if f"decode_only_t1_lowres{suffix}" in variants:
+            ratios[f"decode_cpu_lowres_vs_full{suffix}"] = (cpu_ms(f"decode_only_t1_lowres{suffix}")
+                                                          / cpu_ms(f"decode_only_t1{suffix}"))
     if args.h264:
         ratios["ingest_time_vs_decode_only_h264"] = fps("decode_only_h264") / fps("ingest_w1_h264")
     results["ratios"] = ratios
