@@ -22,7 +22,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 BENCHMARKS = {
     "synth": ("synth.py", "synthetic renderer and layout writers"),
-    "ingest": ("ingest.py", "ingest vs decode-only floor and the reference preparation"),
+    "ingest": ("ingest.py", "ingest CPU vs a one-thread decode floor, --workers scaling, the reference preparation"),
     "maps": ("maps.py", "maps stage vs bare extractor calls"),
     "train_step": ("train_step.py", "training step and loader vs a Monodepth2-style loader"),
     "learning": ("learning.py", "learning check: depth and ATE improve; interval finding"),
