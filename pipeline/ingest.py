@@ -307,6 +307,19 @@ def target_camera(options: IngestOptions, camera=None, crop: Crop | None = None)
     return paper_target_pinhole(options.size)
 
 
+def camera_target(options: IngestOptions, camera, crop: Crop, where: str | Path, camera_name: str):
+    """`target_camera`, with a camera too absurd to give a stored pinhole (`--target source` of
+    fx 1e308 overflows to an infinite focal length) refused as that camera's fault, naming
+    `where` (the camera file or the clip's source) rather than the pinhole class."""
+    try:
+        return target_camera(options, camera, crop)
+    except InputError as exc:
+        if options.target != "source":
+            raise
+        raise InputError(where, f"{camera_name} gives no stored pinhole for --target source ({exc.problem}): "
+                                "not a calibration of these frames") from None
+
+
 def _auto_crop(source: ClipSource, threads: int, region: Crop) -> Crop:
     """The `--crop auto` square, in the coordinates of `region` of the frames."""
     frames = source.frames(threads=threads)
@@ -349,7 +362,7 @@ def check_camera_file(camera, options: IngestOptions, path: str | Path) -> None:
         return
     w, h = int(camera.width), int(camera.height)
     crop = center_square_crop(w, h)
-    plan = plan_frames(w, h, crop, options.size, camera, target_camera(options, camera, crop))
+    plan = plan_frames(w, h, crop, options.size, camera, camera_target(options, camera, crop, path, "the camera"))
     check_camera_coverage(plan, path, "the camera")
 
 
@@ -375,9 +388,10 @@ def _first_frame_plan(source: ClipSource, frame: SourceFrame, options: IngestOpt
         camera = fit_camera(camera_from_dict(options.camera, "--camera"), rw, rh, str(source.path))
     else:
         camera = source.camera_for(rw, rh)
-    target = target_camera(options, camera, crop) if camera is not None else None
+    name = _camera_name(source, options)
+    target = camera_target(options, camera, crop, source.path, name) if camera is not None else None
     plan = plan_frames(rw, rh, crop, options.size, camera, target)
-    check_camera_coverage(plan, source.path, _camera_name(source, options))
+    check_camera_coverage(plan, source.path, name)
     if options.region is not None:
         plan = replace(plan, crop=Crop(crop.x0 + region.x0, crop.y0 + region.y0, crop.w, crop.h))
     return plan
