@@ -24,7 +24,8 @@ import sys
 import numpy as np
 import zarr
 
-from prism.pipeline.zarr_metadata import local_folder, write_atomic
+from prism.pipeline.atomic import write_atomic
+from prism.pipeline.zarr_metadata import local_folder
 
 log = logging.getLogger(__name__)
 

@@ -22,7 +22,8 @@ import logging
 import numpy as np
 import zarr
 
-from prism.pipeline.zarr_metadata import document, local_folder, write_atomic
+from prism.pipeline.atomic import write_atomic
+from prism.pipeline.zarr_metadata import document, local_folder
 
 log = logging.getLogger(__name__)
 

@@ -11,26 +11,12 @@ new one, never a mix. Tests compare the files with Zarr's.
 from __future__ import annotations
 
 import dataclasses
-import os
-import uuid
 from pathlib import Path
 from typing import Any
 
 import zarr
 
-
-def write_atomic(path: Path, *parts) -> None:
-    """Write `parts` (bytes-like, one after another) to `path` through a temporary file in the
-    same folder, then rename: a reader sees the old file or the whole new one."""
-    tmp = path.with_name(f"{path.name}.{uuid.uuid4().hex}.partial")
-    try:
-        with open(tmp, "wb") as f:
-            for part in parts:
-                f.write(part)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+from prism.pipeline.atomic import write_atomic
 
 
 def document(metadata) -> bytes:

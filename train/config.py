@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any, Mapping
@@ -30,6 +29,7 @@ from typing import Any, Mapping
 import yaml
 
 from prism.pipeline.errors import InputError
+from prism.pipeline.atomic import write_atomic
 
 MAP_NAMES = ("edge", "lum")
 
@@ -342,6 +342,4 @@ def save_yaml(config: TrainConfig, path: Path, record: Mapping[str, Any] | None 
     data = config.to_dict()
     if record is not None:
         data[RECORD_SECTION] = dict(record)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(yaml.safe_dump(data, sort_keys=False))
-    os.replace(tmp, path)
+    write_atomic(path, yaml.safe_dump(data, sort_keys=False).encode("utf-8"))

@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from prism.pipeline.errors import InputError
-from prism.pipeline.zarr_metadata import write_atomic
+from prism.pipeline.atomic import write_atomic
 from prism.train import metrics, plots, tables, trajectory_io
 from prism.train.evaluate import ClipEvaluation, ClipSpec, EvalResult, FrameBatch
 

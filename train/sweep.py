@@ -49,6 +49,7 @@ from typing import Any, Callable, Iterator, Sequence
 import yaml
 
 from prism.pipeline.errors import InputError
+from prism.pipeline.atomic import write_atomic
 from prism.train.presets import CONFIGURATIONS, PRESETS, WITH_STAGE3
 
 #: The suffix of a configuration trained with the joint edge loss (stage 2).
@@ -199,7 +200,7 @@ def record_sweep(out: Path, runs: Sequence[SweepRun], command: str, shared: dict
     data = {"schema": SCHEMA, "command": command, "commands": [*recorded.get("commands", []), command], **shared,
             "runs": {run.name: run.to_dict() for run in every}}
     out.mkdir(parents=True, exist_ok=True)
-    _write_atomic(path, yaml.safe_dump(data, sort_keys=False))
+    _write_text(path, yaml.safe_dump(data, sort_keys=False))
     return every
 
 
@@ -241,10 +242,8 @@ def _load_record(path: Path) -> dict[str, Any]:
     return data
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+def _write_text(path: Path, text: str) -> None:
+    write_atomic(path, text.encode("utf-8"))  # a reader sees the old file or the whole new one
 
 
 def run_state(folder: Path) -> str:
@@ -442,8 +441,8 @@ def write_plan(out: Path, runs: Sequence[SweepRun], gpus: int = 1) -> tuple[Path
     out = Path(out).absolute()
     (out / "logs").mkdir(parents=True, exist_ok=True)  # SLURM does not create --output's folder
     commands, script = out / "commands.txt", out / "sweep.sbatch"
-    _write_atomic(commands, "".join(run.command() + "\n" for run in runs))
-    _write_atomic(script, SBATCH.format(out=out, sweep=shlex.quote(str(out)), n=len(runs), last=len(runs) - 1,
+    _write_text(commands, "".join(run.command() + "\n" for run in runs))
+    _write_text(script, SBATCH.format(out=out, sweep=shlex.quote(str(out)), n=len(runs), last=len(runs) - 1,
                                         gpus=gpus, cwd=Path.cwd()))
     script.chmod(0o755)
     return commands, script
