@@ -55,7 +55,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from prism.manifests.splits import SPLITS, hyperkvasir_video_id, official_split, paper_video_order
-from prism.pipeline.errors import InputError
+from prism.pipeline.errors import InputError, plural
 from prism.samplers.clips import ClipInfo
 
 log = logging.getLogger(__name__)
@@ -194,19 +194,33 @@ def dataset_split(clips: Sequence[ClipInfo]) -> SplitAssignment:
         else:
             split_of[clip.clip_id] = split
     assignment = _by_clip_split("dataset", clips, split_of, unassigned)
-    rules = {}
-    for dataset in sorted({c.dataset for c in clips}):
-        ids = [c.clip_id for c in clips if c.dataset == dataset]
-        n_official = sum(1 for c in ids if c in split_of)
-        phrases = [f"official split ({_clips(n_official)})"] if n_official else []
-        if len(ids) > n_official:
-            phrases.append(f"none recorded ({_clips(len(ids) - n_official)} left out)")
-        rules[dataset] = "; ".join(phrases)
+    rules = _split_rules(clips, set(split_of), set(), "none recorded ({} left out)")
     return SplitAssignment("dataset", assignment.parts, assignment.unassigned, 0, rules)
 
 
-def _clips(n: int) -> str:
-    return f"{n} clip" + ("" if n == 1 else "s")
+def _split_rules(clips: Sequence[ClipInfo], kept: set[str], released: set[str], rest: str,
+                 rule: str = "") -> dict[str, str]:
+    """Dataset -> which rule gave its clips their split, for the summary and the manifest.
+
+    Args:
+        kept: clips that keep their official split.
+        released: official test clips that `rule` placed (--allow-test-clips-in-train).
+        rest: the phrase of the other clips, `{}` standing for their count ("3 clips").
+        rule: the scheme's own rule, named for the released clips.
+    """
+    rules = {}
+    for dataset in sorted({c.dataset for c in clips}):
+        ids = [c.clip_id for c in clips if c.dataset == dataset]
+        n_kept = sum(1 for c in ids if c in kept)
+        n_released = sum(1 for c in ids if c in released)
+        phrases = [f"official split ({plural(n_kept, 'clip')})"] if n_kept else []
+        if n_released:
+            phrases.append(f"{rule} for {plural(n_released, 'clip')} of its official test split "
+                           "(--allow-test-clips-in-train)")
+        if len(ids) - n_kept - n_released:
+            phrases.append(rest.format(plural(len(ids) - n_kept - n_released, "clip")))
+        rules[dataset] = "; ".join(phrases)
+    return rules
 
 
 # --- prism -------------------------------------------------------------------------------------
@@ -300,15 +314,6 @@ def assign_splits(
     for clip in clips:
         if clip.clip_id in kept:
             parts[kept[clip.clip_id]][clip.clip_id] = _whole(clip)
-    rules = {}
-    for dataset in sorted({c.dataset for c in clips}):
-        ids = [c.clip_id for c in clips if c.dataset == dataset]
-        n_kept = sum(1 for c in ids if c in kept)
-        n_released = sum(1 for c in ids if c not in kept and official[c] == "test")
-        phrases = [f"official split ({_clips(n_kept)})"] if n_kept else []
-        if n_released:
-            phrases.append(f"{rule} for {_clips(n_released)} of its official test split (--allow-test-clips-in-train)")
-        if len(ids) - n_kept - n_released:
-            phrases.append(f"{rule} ({_clips(len(ids) - n_kept - n_released)} without an official split)")
-        rules[dataset] = "; ".join(phrases)
+    released = {c for c, split in official.items() if c not in kept and split == "test"}
+    rules = _split_rules(clips, set(kept), released, f"{rule} ({{}} without an official split)", rule)
     return SplitAssignment(scheme, parts, dict(inner.unassigned), inner.dropped_frames, rules)
