@@ -28,6 +28,7 @@ from typing import Any, Mapping
 
 from prism.manifests.schema import Manifest, ManifestError, _few
 from prism.manifests.splits import official_split
+from prism.pipeline.errors import plural
 from prism.pipeline.store import Store, StoreError
 
 #: The option `prism-data sample` records in created_with.options when test clips may train.
@@ -77,7 +78,7 @@ def check_test_clips(manifest: Manifest, role: str = "train") -> list[str]:
         datasets = sorted({manifest.clips[c].dataset for c in clips})
         raise ManifestError(
             manifest.path if manifest.path is not None else "manifest",
-            f"holds {_count(clips)} of the official test split of {', '.join(datasets)} ({_few(clips)}), "
+            f"holds {plural(len(clips), 'clip')} of the official test split of {', '.join(datasets)} ({_few(clips)}), "
             f"which a {role} manifest must not hold: {_hint(manifest, role)}, or pass {ALLOW_FLAG} to "
             "`prism-data sample` to train on them on the record",
         )
@@ -87,7 +88,7 @@ def check_test_clips(manifest: Manifest, role: str = "train") -> list[str]:
 def warning_for_test_clips(manifest: Manifest, clips: list[str], role: str = "train") -> str:
     """The one line `prism-train` prints when a manifest's record allows its official test clips."""
     return (
-        f"{manifest.path}: the {role} manifest holds {_count(clips)} of an official test split "
+        f"{manifest.path}: the {role} manifest holds {plural(len(clips), 'clip')} of an official test split "
         f"({_few(clips)}), allowed by its {ALLOW_FLAG} record; results on these clips are not test results"
     )
 
@@ -132,7 +133,3 @@ def _hint(manifest: Manifest, role: str) -> str:
         return f"it is a --split {manifest.split} manifest; sample one with --split {role}"
     # Today's `prism-data sample` keeps them in test: this manifest is older, or made by hand.
     return "sample it again (`prism-data sample` now keeps official test clips in test)"
-
-
-def _count(clips: list[str]) -> str:
-    return f"{len(clips)} clip" + ("" if len(clips) == 1 else "s")

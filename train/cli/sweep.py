@@ -25,7 +25,7 @@ from typing import Any, Optional, Sequence
 import typer
 
 from prism.pipeline.cli.app import PrismCommand
-from prism.pipeline.errors import InputError
+from prism.pipeline.errors import InputError, plural
 from prism.train import sweep as sweeps
 
 app = typer.Typer(
@@ -91,22 +91,18 @@ def sweep(
             typer.echo(f"warning: {warning}", err=True)
         if plan_only:
             commands, script = sweeps.write_plan(out, every, gpus)
-            typer.echo(f"planned {_count(len(every), 'run')}: {commands} (one prism-train command per run) and "
+            typer.echo(f"planned {plural(len(every), 'run')}: {commands} (one prism-train command per run) and "
                        f"{script} (array 0-{len(every) - 1}); submit with: sbatch {script}")
             return
-        typer.echo(f"sweep {out}: {_count(len(runs), 'run')} ({_count(len(entries), 'entry', 'entries')} x "
-                   f"{_count(len(seed_list), 'seed')}); record: {out / 'sweep.yaml'}")
+        typer.echo(f"sweep {out}: {plural(len(runs), 'run')} ({plural(len(entries), 'entry', 'entries')} x "
+                   f"{plural(len(seed_list), 'seed')}); record: {out / 'sweep.yaml'}")
         summary = sweeps.run_sweep(runs, out, lambda line, is_error: typer.echo(line, err=is_error), lock=lock)
     failed = f", {len(summary.failed)} failed ({', '.join(summary.failed)})" if summary.failed else ""
     stopped = f", interrupted at {summary.interrupted}" if summary.interrupted else ""
-    typer.echo(f"summary: {_count(len(runs), 'run')}: {len(summary.trained)} trained, {len(summary.skipped)} "
+    typer.echo(f"summary: {plural(len(runs), 'run')}: {len(summary.trained)} trained, {len(summary.skipped)} "
                f"skipped (finished){failed}{stopped}; run folders in {out}, logs in {out / 'logs'}")
     if summary.exit_code:
         raise typer.Exit(summary.exit_code)
-
-
-def _count(n: int, one: str, many: str | None = None) -> str:
-    return f"{n} {one if n == 1 else many or one + 's'}"
 
 
 def _run_options(args: Sequence[str]) -> tuple[tuple[str, ...], dict[str, Any]]:
