@@ -1,0 +1,438 @@
+"""Steps 1 and 2 of the fast renderer (`fast.py`, whose module doc describes the method): the
+wall's parametric mesh, diced for the view (`_plan`, `_mesh`), and its rasterisation through any
+camera model by a lookup table over the stereographic chart of directions (`_Lens`, `_raster`).
+
+Split from fast.py by job: this module makes the mesh and says which triangle each pixel sees;
+fast.py refines every pixel on the exact surface, finds occlusion and forms the image.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import numpy as np
+
+from prism.datasets.synthetic.fields import field_mask
+from prism.datasets.synthetic.render import _camera_rays
+from prism.datasets.synthetic.scene import FOLD_SUPPORT, ColonScene
+
+_BEHIND_MM = 45.0  # mesh starts this far behind the camera's s (wide lenses see backwards)
+_AHEAD_MM = 150.0  # and ends this far ahead (z-depth cap 120 mm plus margin)
+_STEP_PX = 6.0  # largest row / column step of the mesh, pixels
+_SAG_PX = 0.25  # largest chord error of a fold's profile, pixels
+_MAX_ROW_MM = 2.0
+_LUT_CELLS = 512
+_PROBE_COLS = 64
+_BAND_ROWS = 16
+
+
+class _Lens:
+    """What a camera contributes to every frame, computed once per (camera, field).
+
+    rays: (H, W, 3) unit rays, camera frame, NaN outside `ok`; ok: (H, W) bool;
+    alpha: smallest angle between neighbouring pixel rays, rad (so `_STEP_PX * alpha * d`
+    mm at distance d is at most `_STEP_PX` pixels); theta: largest angle of a ray from the
+    optical axis, rad; and a lookup table from the stereographic chart
+    sigma = (x, y) / (|p| + z) to pixels, for projecting many points fast.
+    """
+
+    def __init__(self, camera, field: str):
+        width, height = int(camera.width), int(camera.height)
+        self.rays, self.ok = _camera_rays(camera, field_mask(width, height, field))
+        r = self.rays
+        gaps = [np.linalg.norm(r[:, 1:] - r[:, :-1], axis=-1), np.linalg.norm(r[1:] - r[:-1], axis=-1)]
+        self.alpha = float(min(np.nanmin(g) for g in gaps))
+        # The table covers every direction the full image (not only the field) looks along,
+        # with a margin, so the occlusion raster from a nearby centre stays inside it.
+        full, full_ok = _camera_rays(camera, np.ones((height, width), np.uint8))
+        fr = full[full_ok]
+        self.theta = float(np.arccos(np.clip(r[self.ok][:, 2], -1, 1)).max())
+        sig = fr[:, :2] / (1.0 + fr[:, 2:3])
+        self.sig_max = min(1.0, 1.25 * float(np.abs(sig).max()) + 0.02)
+        n = _LUT_CELLS
+        g = np.linspace(-self.sig_max, self.sig_max, n + 1)
+        sx, sy = np.meshgrid(g, g)
+        q = sx * sx + sy * sy
+        dirs = np.stack([2 * sx, 2 * sy, 1 - q], axis=-1) / (1 + q)[..., None]
+        uv = camera.project(dirs.reshape(-1, 3)).reshape(n + 1, n + 1, 2)
+        self.lut_u = np.ascontiguousarray(uv[..., 0]).ravel()
+        self.lut_v = np.ascontiguousarray(uv[..., 1]).ravel()
+        self.lut_scale = n / (2 * self.sig_max)
+        self.width, self.height = width, height
+        # The field's pixels (flat indices) and their rays as three columns, for every frame.
+        self.pix = np.nonzero(self.ok.ravel())[0]
+        self.ray_cols = [np.ascontiguousarray(self.rays.reshape(-1, 3)[self.pix, k]) for k in range(3)]
+
+    def project(self, p: np.ndarray):
+        """(m, 3) camera-frame points (any unit) -> u, v (m,) pixels; NaN outside the table
+        or the camera's valid field. Bilinear in the table (error ~1e-3 px)."""
+        x, y, z = p[:, 0], p[:, 1], p[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = self.lut_scale / (np.sqrt(x * x + y * y + z * z) + z)
+            gx = x * inv + self.sig_max * self.lut_scale
+            gy = y * inv + self.sig_max * self.lut_scale
+        n = _LUT_CELLS
+        inside = (gx >= 0) & (gx < n) & (gy >= 0) & (gy < n)
+        np.clip(np.nan_to_num(gx, copy=False), 0.0, n - 1e-9, out=gx)
+        np.clip(np.nan_to_num(gy, copy=False), 0.0, n - 1e-9, out=gy)
+        ix = gx.astype(np.intp)
+        iy = gy.astype(np.intp)
+        fx = gx - ix
+        fy = gy - iy
+        k = iy * (n + 1) + ix
+        out = []
+        for lut in (self.lut_u, self.lut_v):
+            a, b = lut.take(k), lut.take(k + 1)
+            c, d = lut.take(k + (n + 1)), lut.take(k + (n + 2))
+            top = a + fx * (b - a)
+            val = top + fy * (c + fx * (d - c) - top)
+            val[~inside] = np.nan
+            out.append(val)
+        return out[0], out[1]
+
+
+@functools.lru_cache(maxsize=8)
+def _lens(camera, field: str) -> _Lens:
+    return _Lens(camera, field)
+
+
+def _in_frame(a: np.ndarray, rot: np.ndarray) -> np.ndarray:
+    """a @ rot for (..., 3) vectors (world -> camera with rot = R, the camera-to-world rotation).
+
+    Written out per column: a BLAS product wakes OpenBLAS's threads, which then spin on the
+    other core (CPU time the frame pays for; on 2 busy cores they also slow the main thread).
+    """
+    return a[..., 0:1] * rot[0] + a[..., 1:2] * rot[1] + a[..., 2:3] * rot[2]
+
+
+# ---------------------------------------------------------------- the parametric mesh
+def _rows(scene: ColonScene, s_rows: np.ndarray) -> dict:
+    """Every s-dependent factor of P(s, phi) and of its gradient, one value per row (K,)."""
+    tab = scene._tab
+    s = np.clip(s_rows, 0.0, scene.s_max)
+    i, u = scene._index(s)
+    inv = 1.0 / scene.ds_mm
+    row = {"s": s, "i": i}
+    for name in "ctnb":
+        row[name] = np.stack([tab[f"{name}{a}"][i] + u * tab[f"d{name}{a}"][i] for a in "xyz"], axis=-1)
+    row["dt"] = np.stack([tab[f"dt{a}"][i] * inv for a in "xyz"], axis=-1)
+    for name in ("r", "a3c", "a3s"):
+        row[name] = tab[name][i] + u * tab["d" + name][i]
+        row[name + "_s"] = tab["d" + name][i] * inv
+    j = scene.fold_next[i]
+    row["folds"] = [[col[k] for col in tab["fold_cols"]] for k in (j - 1, j)]
+    row["polyp"] = [col[scene.polyp_near[i]] for col in tab["polyp_cols"]]
+    return row
+
+
+def _grid(scene: ColonScene, s_rows: np.ndarray, phi: np.ndarray, gradient: bool = True):
+    """Wall points of the (K rows, J columns) grid of arc lengths s_rows (K,) and angles phi (J,).
+
+    Returns (P, grad, s): P (K, J, 3) world points, mm; grad the same shape, the gradient of
+    f (points into the lumen; None unless asked); s (K,) the rows' arc lengths (clipped).
+    """
+    row = _rows(scene, s_rows)
+    cos, sin = np.cos(phi)[None, :], np.sin(phi)[None, :]
+    col = lambda a: a[:, None]  # noqa: E731 (a row factor against the columns)
+    s = col(row["s"])
+    c3 = cos * (4.0 * cos * cos - 3.0)
+    s3 = sin * (3.0 - 4.0 * sin * sin)
+    tri = 1.0 + col(row["a3c"]) * c3 + col(row["a3s"]) * s3
+    r = col(row["r"]) * tri
+    if gradient:
+        r_s = col(row["r_s"]) * tri + col(row["r"]) * (col(row["a3c_s"]) * c3 + col(row["a3s_s"]) * s3)
+        r_p = 3.0 * col(row["r"]) * (col(row["a3s"]) * c3 - col(row["a3c"]) * s3)
+    for sk, h, w, cph, sph, clo, inv_rng, tilt_c, tilt_s in row["folds"]:
+        sk, h, w, cph, sph, clo, inv_rng, tilt_c, tilt_s = map(col, (sk, h, w, cph, sph, clo, inv_rng, tilt_c, tilt_s))
+        a = np.clip((cos * cph + sin * sph - clo) * inv_rng, 0.0, 1.0)
+        env = a * a * (3.0 - 2.0 * a)
+        x = (s - sk - (sin * tilt_c - cos * tilt_s)) / w
+        y = np.maximum(1.0 - x * x * (1.0 / 9.0), 0.0)
+        r = r - h * env * (y * y * y)
+        if gradient:
+            dp = 3.0 * y * y * (-2.0 / 9.0) * x  # dP/dx, 0 outside the support
+            denv = 6.0 * a * (1.0 - a) * inv_rng * (cos * sph - sin * cph)
+            r_s = r_s - h * env * dp / w
+            r_p = r_p - h * (denv * y * y * y - env * dp * (cos * tilt_c + sin * tilt_s) / w)
+    sp, cph, sph, a2, hgt, rp = map(col, row["polyp"])
+    ds = s - sp
+    y = np.maximum(1.0 - (ds * ds + 2.0 * rp * rp * (1.0 - (cos * cph + sin * sph))) / a2, 0.0)
+    r = r - hgt * y * y
+    n_, b_ = row["n"][:, None, :], row["b"][:, None, :]
+    e_rho = cos[..., None] * n_ + sin[..., None] * b_
+    pts = row["c"][:, None, :] + r[..., None] * e_rho
+    if not gradient:
+        return pts, None, row["s"]
+    dy = -2.0 * hgt * y / a2
+    r_s = r_s - dy * 2.0 * ds
+    r_p = r_p - dy * 2.0 * rp * rp * (sin * cph - cos * sph)
+    e_phi = -sin[..., None] * n_ + cos[..., None] * b_
+    metric = 1.0 - r * np.einsum("kjc,kc->kj", e_rho, row["dt"])
+    grad = (r_s / metric)[..., None] * row["t"][:, None, :] + (r_p / r)[..., None] * e_phi - e_rho
+    return pts, grad, row["s"]
+
+
+def _fold_curvature(scene: ColonScene, s: np.ndarray) -> np.ndarray:
+    """(K,) the largest crest curvature (2/3) h / w^2 of the folds reaching each s, 1/mm."""
+    cols = scene._tab["fold_cols"]
+    i, _ = scene._index(np.clip(s, 0.0, scene.s_max))
+    j = scene.fold_next[i]
+    out = np.zeros(s.shape)
+    for k in (j - 1, j):
+        sk, h, w = cols[0][k], cols[1][k], cols[2][k]
+        reach = FOLD_SUPPORT * w + np.hypot(cols[7][k], cols[8][k])
+        out = np.maximum(out, np.where(np.abs(s - sk) <= reach, (2.0 / 3.0) * h / (w * w), 0.0))
+    return out
+
+
+def _shift(a: np.ndarray, k: int) -> np.ndarray:
+    """`a` moved k rows down (k > 0) or up, repeating the edge row (no wrap-around)."""
+    idx = np.clip(np.arange(a.shape[0]) - k, 0, a.shape[0] - 1)
+    return a[idx]
+
+
+def _plan(scene: ColonScene, lens: _Lens, origin, rot, s_cam: float, also=None):
+    """Where the mesh needs rows and columns, from a coarse probe of the wall (1 mm x 64 angles).
+
+    Returns (s_rows, probe_s, col_density): the rows' arc lengths (K,), mm; the probe rows
+    (P,), mm; and (P, 64) columns needed per radian in each probe column interval (0 where the
+    wall there cannot be seen), so that one mesh step turns the direction to the wall by at
+    most `_STEP_PX` pixels. `also`: another centre (3,) whose view of the wall, in the same
+    orientation, the mesh must cover too (the next camera's, for the occlusion mask: walls
+    beside this camera occlude from behind it); that part is meshed at the coarsest steps.
+    """
+    s_lo = max(0.0, s_cam - _BEHIND_MM)
+    s_hi = min(scene.s_max, s_cam + _AHEAD_MM)
+    probe_s = np.linspace(s_lo, s_hi, max(2, int(math.ceil(s_hi - s_lo)) + 1))
+    n_probe = _PROBE_COLS
+    pts, _, _ = _grid(scene, probe_s, np.linspace(0.0, 2 * math.pi, n_probe + 1), gradient=False)
+    cam = _in_frame(pts - origin, rot)  # world -> camera: R^T (p - o)
+    dist = np.linalg.norm(cam, axis=-1)
+    dirs = cam / dist[..., None]
+    # How far the direction to the wall turns between neighbouring probes (rad).
+    turn_s = np.linalg.norm(dirs[1:] - dirs[:-1], axis=-1)  # (P - 1, 65)
+    turn_p = np.linalg.norm(dirs[:, 1:] - dirs[:, :-1], axis=-1)  # (P, 64)
+    # A probe counts as seen within a margin of the field's edge as large as those turns, so
+    # that nothing seen lies between unseen probes.
+    ts = np.maximum(np.concatenate([turn_s, turn_s[-1:]]), np.concatenate([turn_s[:1], turn_s]))
+    tp = np.maximum(np.concatenate([turn_p, turn_p[:, :1]], axis=1), np.concatenate([turn_p[:, -1:], turn_p], axis=1))
+    seen = np.arccos(np.clip(dirs[..., 2], -1.0, 1.0)) <= lens.theta + ts + tp + 0.02
+    if also is not None:
+        other = _in_frame(pts - also, rot)
+        other /= np.linalg.norm(other, axis=-1, keepdims=True)
+        seen_other = np.arccos(np.clip(other[..., 2], -1.0, 1.0)) <= lens.theta + ts + tp + 0.1
+    else:
+        seen_other = np.zeros_like(seen)
+    seen_p = seen[:, 1:] | seen[:, :-1]  # (P, 64) a column interval is seen at either end
+    seen_p = seen_p | np.roll(seen_p, 1, axis=1) | np.roll(seen_p, -1, axis=1)
+    seen_p = seen_p | _shift(seen_p, 1) | _shift(seen_p, -1)
+    seen_s = seen[1:] | seen[:-1]  # (P - 1, 65)
+
+    d = np.where(seen, dist, np.inf).min(axis=1)
+    d = np.minimum(d, np.minimum(_shift(d, 1), _shift(d, -1)))
+    mm_per_px = lens.alpha * np.where(np.isfinite(d), d, 1e3)
+    kappa = _fold_curvature(scene, probe_s)
+    # The fold's chord error kappa ds^2 / 8 stays below _SAG_PX pixels at the row's distance.
+    dens = np.sqrt(kappa / (8.0 * _SAG_PX * mm_per_px))
+    seg = np.maximum(dens[1:], dens[:-1])
+    rate_s = np.where(seen_s, turn_s, 0.0).max(axis=1) / np.diff(probe_s)
+    seg = np.maximum(seg, rate_s / (_STEP_PX * lens.alpha))
+    seg = np.where(seen_s.any(axis=1), np.maximum(seg, 1.0 / _MAX_ROW_MM), 1.0 / _MAX_ROW_MM)
+    cum = np.concatenate([[0.0], np.cumsum(seg * np.diff(probe_s))])
+    n_rows = max(2, int(math.ceil(cum[-1])) + 1)
+    s_rows = np.interp(np.linspace(0.0, cum[-1], n_rows), cum, probe_s)
+    col_density = np.where(seen_p, turn_p * (n_probe / (2 * math.pi)) / (_STEP_PX * lens.alpha), 0.0)
+    if also is not None:
+        # What only the other centre sees gets one column per probe interval.
+        extra = seen_other[:, 1:] | seen_other[:, :-1]
+        extra = extra | np.roll(extra, 1, axis=1) | np.roll(extra, -1, axis=1)
+        extra = extra | _shift(extra, 1) | _shift(extra, -1)
+        col_density = np.where(extra & ~seen_p, 64.0 / (2 * math.pi), col_density)
+    return s_rows, probe_s, col_density
+
+
+def _columns(density: np.ndarray):
+    """Angles (J,) of a band's columns, rad, from its (64,) columns-per-radian need (0: unseen).
+
+    The columns span the shortest arc holding every seen probe interval; inside it they are
+    spaced by the need (at least one per probe interval), so the mesh is fine only where it has
+    to be. None when nothing is seen.
+    """
+    mask = density > 0
+    n = mask.size
+    if not mask.any():
+        return None
+    step = 2 * math.pi / n
+    if mask.all():
+        first, count = 0, n
+    else:
+        # The arc is the complement of the longest circular run of unseen intervals.
+        m2 = np.concatenate([mask, mask]).astype(np.int8)
+        edges = np.flatnonzero(np.diff(np.concatenate([[1], m2, [1]])))
+        starts, ends = edges[0::2], edges[1::2]
+        longest = np.argmax(ends - starts)
+        first, count = int(ends[longest]), int(starts[longest] + n - ends[longest])
+    k = (first + np.arange(count)) % n
+    need = np.maximum(density[k] * step, 1.0)  # columns in each probe interval of the arc
+    cum = np.concatenate([[0.0], np.cumsum(need)])
+    n_cols = int(math.ceil(cum[-1]))
+    at = np.interp(np.linspace(0.0, cum[-1], n_cols + 1), cum, np.arange(count + 1, dtype=np.float64))
+    return (first + at) * step
+
+
+def _mesh(scene: ColonScene, s_rows: np.ndarray, probe_s: np.ndarray, col_density: np.ndarray):
+    """Vertices, gradients, arc lengths, triangles and a cap flag of the whole mesh.
+
+    Rows are cut into bands of `_BAND_ROWS`; a band's columns follow the largest need of
+    its probe rows (`_columns`), and it takes one row of each neighbour, so neighbouring
+    bands overlap by a strip and leave no crack between them. The far end is closed by a
+    fan (the cap) from the last row's centre.
+    """
+    chunk = np.arange(len(s_rows)) // _BAND_ROWS
+    starts = np.concatenate([[0], np.nonzero(np.diff(chunk))[0] + 1])
+    ends = np.concatenate([starts[1:], [len(s_rows)]])
+    verts, grads, svals, tris = [], [], [], []
+    base = 0
+    last = None
+    for a, b in zip(starts, ends):
+        a0, b0 = max(a - 1, 0), min(b + 1, len(s_rows))
+        lo = max(int(np.searchsorted(probe_s, s_rows[a0])) - 1, 0)
+        hi = int(np.searchsorted(probe_s, s_rows[b0 - 1])) + 1
+        phi = _columns(col_density[lo:hi].max(axis=0))
+        if b0 - a0 < 2 or phi is None:
+            continue
+        pts, grad, s = _grid(scene, s_rows[a0:b0], phi)
+        k, m = pts.shape[:2]
+        idx = base + np.arange(k * m).reshape(k, m)
+        q00, q01, q10, q11 = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]
+        tris.append(np.stack([q00, q10, q01], axis=-1).reshape(-1, 3))
+        tris.append(np.stack([q10, q11, q01], axis=-1).reshape(-1, 3))
+        verts.append(pts.reshape(-1, 3))
+        grads.append(grad.reshape(-1, 3))
+        svals.append(np.repeat(s, m))
+        base += k * m
+        last = (pts[-1], idx[-1], s[-1]) if b0 == len(s_rows) else None
+    if last is not None:
+        ring_pts, ring_idx, s_end = last
+        verts.append(ring_pts.mean(axis=0)[None])
+        grads.append(np.zeros((1, 3)))
+        svals.append(np.array([s_end]))
+        tris.append(np.stack([np.full(len(ring_idx) - 1, base), ring_idx[:-1], ring_idx[1:]], axis=-1))
+    n_wall = sum(len(t) for t in tris) - (len(tris[-1]) if last is not None else 0)
+    tris = np.concatenate(tris)
+    is_cap = np.zeros(len(tris), dtype=bool)
+    is_cap[n_wall:] = True
+    return np.concatenate(verts), np.concatenate(grads), np.concatenate(svals), tris, is_cap
+
+
+# ---------------------------------------------------------------- rasterisation
+def _raster(u, v, dist, tris, width: int, height: int, front=None, query=None):
+    """Nearest triangle at each pixel centre of a (height, width) grid.
+
+    Args:
+        u, v: (n,) vertex positions, pixels (NaN: unusable vertex, its triangles are skipped).
+        dist: (n,) vertex distances from the projection centre, mm (the depth test's key).
+        tris: (m, 3) vertex indices.
+        front: (n,) bool, the wall faces the projection centre at the vertex; triangles with
+            no such vertex are skipped (seen from inside the lumen the first wall a ray meets
+            always faces it). None: keep all.
+        query: optional (qx, qy), (k,) positions, pixels: return instead, for each, the
+            nearest and the farthest of the distances seen at the four pixel centres around
+            it and their bilinear interpolation, (3, k) (inf where none / outside the grid).
+
+    Returns:
+        (tri, l1, l2, depth, q_depth): per pixel (height * width,) the winning triangle (-1:
+        none), its barycentric weights of vertices 1 and 2 and the interpolated distance
+        there (inf: none), q_depth None; or, with `query`, four Nones and q_depth (3, k).
+    """
+    x0, x1, x2 = u[tris[:, 0]], u[tris[:, 1]], u[tris[:, 2]]
+    y0, y1, y2 = v[tris[:, 0]], v[tris[:, 1]], v[tris[:, 2]]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+        keep = np.isfinite(area) & (np.abs(area) > 1e-12)
+        lo_y = np.minimum(np.minimum(y0, y1), y2)
+        hi_y = np.maximum(np.maximum(y0, y1), y2)
+        keep &= (np.maximum(np.maximum(x0, x1), x2) >= 0) & (np.minimum(np.minimum(x0, x1), x2) <= width - 1)
+        keep &= (hi_y >= 0) & (lo_y <= height - 1)
+    if front is not None:
+        keep &= front[tris[:, 0]] | front[tris[:, 1]] | front[tris[:, 2]]
+    t_id = np.nonzero(keep)[0]
+    x0, y0, x1, y1, x2, y2 = (a[t_id] for a in (x0, y0, x1, y1, x2, y2))
+    inv = 1.0 / area[t_id]
+    # Barycentric weights and the distance are affine in (x, y): l = A x + B y + C.
+    a1, b1 = (y2 - y0) * inv, -(x2 - x0) * inv
+    c1 = -(a1 * x0 + b1 * y0)
+    a2, b2 = -(y1 - y0) * inv, (x1 - x0) * inv
+    c2 = -(a2 * x0 + b2 * y0)
+    d0 = dist[tris[t_id, 0]]
+    e1, e2 = dist[tris[t_id, 1]] - d0, dist[tris[t_id, 2]] - d0
+    ad, bd, cd = a1 * e1 + a2 * e2, b1 * e1 + b2 * e2, d0 + c1 * e1 + c2 * e2
+    n_out = width * height
+    # Scan rows: each (triangle, row) pair covers the centres between its three edges.
+    cy0 = np.clip(np.ceil(lo_y[t_id]), 0, height - 1).astype(np.int64)
+    cy1 = np.clip(np.floor(hi_y[t_id]), 0, height - 1).astype(np.int64)
+    ny = np.maximum(cy1 - cy0 + 1, 0)
+    rep = np.repeat(np.arange(t_id.size), ny)
+    yy = (cy0[rep] + np.arange(rep.size) - np.repeat(np.cumsum(ny) - ny, ny)).astype(np.float64)
+    lo = np.full(rep.size, -0.5)
+    hi = np.full(rep.size, width - 0.5)
+    for a, b, c in ((a1, b1, c1), (a2, b2, c2), (-a1 - a2, -b1 - b2, 1.0 - c1 - c2)):
+        ar = a[rep]
+        rhs = -(b[rep] * yy + c[rep])  # a x >= rhs on the inside of this edge
+        with np.errstate(divide="ignore", invalid="ignore"):
+            bound = rhs / ar
+        lo = np.where(ar > 0, np.maximum(lo, bound), lo)
+        hi = np.where(ar < 0, np.minimum(hi, bound), hi)
+        lo = np.where((ar == 0) & (rhs > 0), np.inf, lo)
+    # 1e-7 px of slack: a centre on an edge shared by two triangles goes to both.
+    cx0 = np.clip(np.ceil(lo - 1e-7), 0, width).astype(np.int64)
+    cx1 = np.clip(np.floor(hi + 1e-7), -1, width - 1).astype(np.int64)
+    nx = np.maximum(cx1 - cx0 + 1, 0)
+    rep2 = np.repeat(np.arange(rep.size), nx)
+    xs = cx0[rep2] + np.arange(rep2.size) - np.repeat(np.cumsum(nx) - nx, nx)
+    tri = rep[rep2]
+    ys = yy[rep2]
+    depth = ad[tri] * xs + bd[tri] * ys + cd[tri]
+    good = np.isfinite(depth) & (depth > 0)
+    tri, depth = tri[good], depth[good]
+    sample = ys[good].astype(np.int64) * width + xs[good]
+    # One integer key per candidate: the depth in 1e-4 mm above the triangle's index, so a
+    # single minimum per pixel picks the nearest triangle (ties: the lower index).
+    key = (np.rint(np.minimum(depth, 1e6) * 1e4).astype(np.int64) << 27) | tri
+    empty = np.iinfo(np.int64).max
+    best = np.full(n_out, empty, dtype=np.int64)
+    np.minimum.at(best, sample, key)
+    found = np.nonzero(best != empty)[0]
+    k = best[found] & ((1 << 27) - 1)
+    if query is None:
+        win = np.full(n_out, -1, dtype=np.int64)
+        win[found] = t_id[k]
+        px, py = (found % width).astype(np.float64), (found // width).astype(np.float64)
+        out_l1 = np.zeros(n_out)
+        out_l2 = np.zeros(n_out)
+        out_d = np.full(n_out, np.inf)
+        out_l1[found] = a1[k] * px + b1[k] * py + c1[k]
+        out_l2[found] = a2[k] * px + b2[k] * py + c2[k]
+        out_d[found] = ad[k] * px + bd[k] * py + cd[k]
+        return win, out_l1, out_l2, out_d, None
+    else:
+        qx, qy = query
+        with np.errstate(invalid="ignore"):
+            inside = (qx >= 0) & (qx <= width - 1) & (qy >= 0) & (qy <= height - 1)
+        centre_d = np.where(best != empty, (best >> 27) * 1e-4, np.inf)
+        qi = np.nonzero(inside)[0]
+        fx0 = np.minimum(np.floor(qx[qi]), width - 2).astype(np.int64)
+        fy0 = np.minimum(np.floor(qy[qi]), height - 2).astype(np.int64)
+        near4 = np.full(qi.size, np.inf)
+        far4 = np.zeros(qi.size)
+        bil = np.zeros(qi.size)
+        fx, fy = qx[qi] - fx0, qy[qi] - fy0
+        for dx_, dy_ in ((0, 0), (1, 0), (0, 1), (1, 1)):
+            d = centre_d[(fy0 + dy_) * width + fx0 + dx_]
+            near4 = np.minimum(near4, d)
+            far4 = np.maximum(far4, d)
+            bil = bil + (fx if dx_ else 1 - fx) * (fy if dy_ else 1 - fy) * d
+        q_depth = np.full((3, qx.size), np.inf)
+        q_depth[0, qi], q_depth[1, qi], q_depth[2, qi] = near4, far4, bil
+        return None, None, None, None, q_depth
