@@ -23,7 +23,7 @@ import shutil
 import sys
 from pathlib import Path
 
-from prism.pipeline.demo import _run
+from prism.cli.demo import _run
 
 MB = 1e6
 

@@ -256,8 +256,8 @@ def child_maps(spec: dict[str, Any], emit: Callable[[dict], None]) -> None:
     import torch
 
     from prism.pipeline.maps.learned import edgenet_maps, lumnet_maps
-    from prism.train.models.dexined import EdgeNet
-    from prism.train.models.lumnet import LumNet
+    from prism.models.dexined import EdgeNet
+    from prism.models.lumnet import LumNet
 
     device = torch.device(spec["device"])
     size, batch = spec["size"], spec["maps_batch"]

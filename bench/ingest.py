@@ -57,7 +57,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench._frames import bench_source  # noqa: E402
 from prism.datasets.registry import enumerate_dataset  # noqa: E402
 from prism.datasets.synthetic.writers import write_dataset  # noqa: E402
-from prism.pipeline.cameras import hyperkvasir_default_camera, paper_target_pinhole  # noqa: E402
+from prism.core.cameras import hyperkvasir_default_camera, paper_target_pinhole  # noqa: E402
 from prism.pipeline.ingest import IngestOptions, decoder_threads, run_ingest  # noqa: E402
 
 SIZE = (720, 576)
@@ -139,7 +139,8 @@ def _raise_failure(args: tuple, result, failure: str | None) -> None:
 def pool_startup(workers: int) -> tuple[float, float]:
     """(wall seconds, CPU seconds) of starting `workers` ingest worker processes as `run_ingest`
     does (the pool's spawn and worker set-up, importing ingest) and stopping them, with no clip."""
-    from prism.pipeline import ingest, worker_pool
+    from prism.core import worker_pool
+    from prism.pipeline import ingest
 
     start, cpu = time.perf_counter(), _cpu_seconds()
     worker_pool.run_in_pool(ingest.decoder_threads, [(k,) for k in range(1, workers + 1)], workers,
@@ -230,8 +231,8 @@ def thread_cpu(root: Path, store: Path, threads: int | None = None, interval: fl
 def stage_breakdown(video: Path, work: Path) -> dict[str, float]:
     """CPU ms per frame of each ingest stage, run one after another on one video (no overlap)."""
     from prism.datasets.hyperkvasir import default_camera
-    from prism.pipeline.frames import center_square_crop, plan_frames
-    from prism.pipeline.decode import Yuv420
+    from prism.core.frames import center_square_crop, plan_frames
+    from prism.core.decode import Yuv420
     from prism.pipeline.ingest import is_repeat
     from prism.pipeline.store import Store
     from prism.pipeline.valid_mask import ValidMaskAccumulator

@@ -21,7 +21,7 @@ import sys
 import time
 from pathlib import Path
 
-from prism.pipeline.demo import _run
+from prism.cli.demo import _run
 
 
 def _overall(metrics_file: Path) -> dict:

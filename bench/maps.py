@@ -36,7 +36,7 @@ from prism.pipeline.maps.extractors import classical_edge_extractor, classical_l
 from prism.pipeline.maps.learned import dexined_extractor, inference_context, resolve_device
 from prism.pipeline.maps.run import maps_for_clip
 from prism.pipeline.store import Store
-from prism.train.models.dexined import EdgeNet
+from prism.models.dexined import EdgeNet
 
 TARGET_OVERHEAD = 0.15
 CLASSICAL_CLIP = "classical"
@@ -71,7 +71,7 @@ def _rendered_frames(n: int, size: int, seed: int) -> tuple[np.ndarray, np.ndarr
     from prism.datasets.synthetic.path import make_path, required_length_mm
     from prism.datasets.synthetic.render import render_sequence
     from prism.datasets.synthetic.scene import make_scene
-    from prism.pipeline.cameras import PinholeRadTan
+    from prism.core.cameras import PinholeRadTan
 
     speed = 3.0
     scene = make_scene(seed, length_mm=required_length_mm(n, speed) + 20.0)

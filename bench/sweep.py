@@ -98,7 +98,7 @@ def run_sweep(args: argparse.Namespace, train: Path) -> tuple[str, int]:
                "--log-every", "10"]
     line = shlex.join(["prism-train", "sweep", *options])
     print(f"$ {line}", flush=True)
-    code = subprocess.run([sys.executable, "-m", "prism.train.cli.train", "sweep", *options]).returncode
+    code = subprocess.run([sys.executable, "-m", "prism.cli.train", "sweep", *options]).returncode
     return line, code
 
 
@@ -107,8 +107,8 @@ def evaluate(args: argparse.Namespace, test: Path) -> list[str]:
     returns the runs that could not be evaluated, with why."""
     import yaml
 
-    from prism.pipeline.demo import DemoError, _run
-    from prism.pipeline.errors import InputError
+    from prism.cli.demo import DemoError, _run
+    from prism.core.errors import InputError
     from prism.train.sweep import final_checkpoint
 
     sweep = args.workdir / "sweep"
@@ -135,7 +135,7 @@ def evaluate(args: argparse.Namespace, test: Path) -> list[str]:
 
 def compare(args: argparse.Namespace) -> str:
     """`prism-eval compare WORKDIR/eval` into WORKDIR/table.{md,png,csv}; returns the command."""
-    from prism.pipeline.demo import _run
+    from prism.cli.demo import _run
 
     stem = args.workdir / "table"
     compare_args = ["compare", str(args.workdir / "eval"), *(x for s in (".md", ".png", ".csv")

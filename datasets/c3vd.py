@@ -26,7 +26,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from prism.datasets.source import ClipSource, SourceFrame, SourceInfo, make_clip_id, numbered_files, read_grey, read_rgb
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -237,7 +237,7 @@ def enumerate_clips(root: str | Path, camera: Any = None) -> tuple[list[C3VDClip
         InputError: no such folder, no sequence in it, two folders of one sequence, or an
             unreadable calibration file.
     """
-    from prism.pipeline.cameras import C3VD_CAMERA, load_c3vd_calibration
+    from prism.core.cameras import C3VD_CAMERA, load_c3vd_calibration
 
     root = Path(root)
     notes = []

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from prism.datasets.source import VideoClipSource, find_video_files, make_clip_id
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -77,7 +77,7 @@ class EndoMapperClip(VideoClipSource):
             self._calibration()
 
     def _calibration(self):
-        from prism.pipeline.cameras import load_endomapper_xml
+        from prism.core.cameras import load_endomapper_xml
 
         path = self.calibration_path()
         if not path.is_file():
@@ -88,7 +88,7 @@ class EndoMapperClip(VideoClipSource):
         return None if self.camera is not None else self.calibration_path()
 
     def camera_for(self, width: int, height: int) -> Any:
-        from prism.pipeline.frames import fit_camera
+        from prism.core.frames import fit_camera
 
         camera = self.camera if self.camera is not None else self._calibration()
         return fit_camera(camera, width, height, str(self.path))

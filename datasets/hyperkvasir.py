@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any, Iterable, Sequence
 
 from prism.datasets.source import VideoClipSource, find_video_files, make_clip_id
-from prism.pipeline.errors import InputError, plural
+from prism.core.errors import InputError, plural
 
 log = logging.getLogger(__name__)
 
@@ -195,7 +195,7 @@ class HyperKvasirClip(VideoClipSource):
 
 def default_camera(width: int, height: int):
     """The paper's Hyper-Kvasir camera on the centred square of side min(W, H), over the full frame."""
-    from prism.pipeline.cameras import PinholeRadTan, hyperkvasir_default_camera
+    from prism.core.cameras import PinholeRadTan, hyperkvasir_default_camera
 
     side = min(width, height)
     square = hyperkvasir_default_camera(side)

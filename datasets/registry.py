@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 
 if TYPE_CHECKING:  # the adapters (and PyAV behind them) load only when a dataset is enumerated
     from prism.datasets.source import ClipSource

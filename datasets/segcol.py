@@ -30,7 +30,7 @@ from typing import Any, Iterator
 import numpy as np
 
 from prism.datasets.source import ClipSource, SourceFrame, SourceInfo, make_clip_id, numbered_files, read_grey, read_rgb
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 
 log = logging.getLogger(__name__)
 

@@ -21,8 +21,8 @@ from typing import Any, Callable, Iterator, Mapping
 import cv2
 import numpy as np
 
-from prism.pipeline.decode import VIDEO_EXTENSIONS, Yuv420, decode_frames, probe_video
-from prism.pipeline.errors import InputError
+from prism.core.decode import VIDEO_EXTENSIONS, Yuv420, decode_frames, probe_video
+from prism.core.errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +48,7 @@ class SourceFrame:
         tool: (H, W), nonzero on annotated instruments (SegCol's labels); or None. Not stored:
             the clip's valid mask leaves out every pixel a tool covers in some frame.
         pose: float64 (4, 4) camera-to-world, mm; or None.
-        yuv: a video frame's 4:2:0 planes (`prism.pipeline.decode.Yuv420`), which ingest
+        yuv: a video frame's 4:2:0 planes (`prism.core.decode.Yuv420`), which ingest
             resamples before converting to RGB; or None.
     """
 
@@ -134,7 +134,7 @@ class ClipSource:
 
     def camera_for(self, width: int, height: int) -> Any:
         """The camera of the full source frame of this size (the calibration, rescaled if needed)."""
-        from prism.pipeline.frames import fit_camera
+        from prism.core.frames import fit_camera
 
         if self.camera is None:
             return None

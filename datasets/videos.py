@@ -2,7 +2,7 @@
 
 Every video under the root (searched recursively; or the root itself when it is a file) is one
 clip, named by its path relative to the root without the extension. The camera (a project
-camera YAML, `prism.pipeline.cameras.load_camera_yaml`) describes the full frame; it is
+camera YAML, `prism.core.cameras.load_camera_yaml`) describes the full frame; it is
 rescaled to videos of another size with the same aspect ratio. Without a camera the frames
 are cropped and resized but not undistorted, and the stored K is nominal (say so loudly:
 depth and pose training need the true one).
@@ -21,8 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from prism.datasets.source import VideoClipSource, find_video_files, make_clip_id
-from prism.pipeline.decode import VIDEO_EXTENSIONS
-from prism.pipeline.errors import InputError
+from prism.core.decode import VIDEO_EXTENSIONS
+from prism.core.errors import InputError
 
 log = logging.getLogger(__name__)
 

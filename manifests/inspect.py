@@ -16,7 +16,7 @@ from typing import Any
 
 from prism.manifests.official import ALLOW_FLAG, allows_test_clips, official_test_clips
 from prism.manifests.schema import ManifestError, load_manifest
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.pipeline.recipe import store_changes
 from prism.pipeline.store import COMPLETE, Store, StoreError
 

@@ -28,7 +28,7 @@ from typing import Any, Mapping
 
 from prism.manifests.schema import Manifest, ManifestError, _few
 from prism.manifests.splits import official_split
-from prism.pipeline.errors import plural
+from prism.core.errors import plural
 from prism.pipeline.store import Store, StoreError
 
 #: The option `prism-data sample` records in created_with.options when test clips may train.

@@ -55,7 +55,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.pipeline.recipe import changes_text, recipes_digest, store_changes
 from prism.pipeline.store import COMPLETE, Store, StoreError
 

@@ -17,7 +17,7 @@ from functools import lru_cache
 from importlib import resources
 from typing import Any, Mapping
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 
 #: The split names a manifest can hold ("all" is the union of the three).
 SPLITS = ("train", "val", "test")

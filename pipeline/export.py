@@ -35,7 +35,7 @@ from typing import Any, Callable, Iterable, Sequence
 import cv2
 import numpy as np
 
-from prism.pipeline.errors import InputError, PrismError
+from prism.core.errors import InputError, PrismError
 from prism.pipeline.store import DEFAULT_SHARD_FRAMES, Clip, Store
 
 log = logging.getLogger(__name__)

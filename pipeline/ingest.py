@@ -17,7 +17,7 @@ Guarantees:
   same content options; a changed source or option is reported as stale and rewritten only
   with `overwrite`.
 - isolated: a corrupt or truncated source fails its own clip with a message; the others go on.
-- parallel: `workers` processes (`prism.pipeline.worker_pool`: spawned, dying with the
+- parallel: `workers` processes (`prism.core.worker_pool`: spawned, dying with the
   parent, stopped by the parent's Ctrl-C), one clip each, each writing only its own clip
   group; `shard` (K, N) splits the sorted clip list so jobs on many machines can fill one store.
 """
@@ -38,17 +38,17 @@ from typing import Callable, Iterator, Sequence
 import numpy as np
 
 from prism.datasets.source import ClipSource, SourceFrame
-from prism.pipeline.errors import InputError, PrismError, plural
-from prism.pipeline.frames import Crop, FramePlan, center_square_crop, field_crop, plan_frames
-from prism.pipeline.interrupt import current as current_interrupt, deferred_interrupt
+from prism.core.errors import InputError, PrismError, plural
+from prism.core.frames import Crop, FramePlan, center_square_crop, field_crop, plan_frames
+from prism.core.interrupt import current as current_interrupt, deferred_interrupt
 from prism.pipeline.overlap import Background, BackgroundWriter, InlineWriter, Prefetch
 from prism.pipeline.provenance import content_hash, stat_signature
 from prism.pipeline.shards import select_shard
 from prism.pipeline.store import COMPLETE, Store, disk_full_message
 from prism.pipeline.store_lock import ingest_lock
 from prism.pipeline.valid_mask import ValidMaskAccumulator
-from prism.pipeline.version import __version__
-from prism.pipeline.worker_pool import report_progress, run_in_pool
+from prism.core.version import __version__
+from prism.core.worker_pool import report_progress, run_in_pool
 
 log = logging.getLogger(__name__)
 
@@ -297,7 +297,7 @@ def check_finite_depth(depth: np.ndarray, where: str | Path, index: int) -> None
 def target_camera(options: IngestOptions, camera=None, crop: Crop | None = None):
     """The stored image's pinhole for `options.target` (see IngestOptions): "source" needs the
     source `camera` and its square `crop` (without them, as for a nominal K, the paper's)."""
-    from prism.pipeline.cameras import (camera_from_dict, given_target_pinhole, paper_target_pinhole,
+    from prism.core.cameras import (camera_from_dict, given_target_pinhole, paper_target_pinhole,
                                         source_target_pinhole)
 
     if isinstance(options.target, dict):
@@ -382,8 +382,8 @@ def _first_frame_plan(source: ClipSource, frame: SourceFrame, options: IngestOpt
     rw, rh = region.w, region.h
     crop = _auto_crop(source, threads, region) if options.crop == "auto" else center_square_crop(rw, rh)
     if options.camera is not None:
-        from prism.pipeline.cameras import camera_from_dict
-        from prism.pipeline.frames import fit_camera
+        from prism.core.cameras import camera_from_dict
+        from prism.core.frames import fit_camera
 
         camera = fit_camera(camera_from_dict(options.camera, "--camera"), rw, rh, str(source.path))
     else:
@@ -632,7 +632,7 @@ class _ClipJob:
         stop = current_interrupt()
         try:
             while True:
-                stop.check()  # Ctrl-C is acted on here, between frames (see prism.pipeline.interrupt)
+                stop.check()  # Ctrl-C is acted on here, between frames (see prism.core.interrupt)
                 frame = self._next_kept()
                 if frame is None:
                     break

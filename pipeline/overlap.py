@@ -65,7 +65,7 @@ class BackgroundWriter:
                 # Polled, not a blocking get: a KeyboardInterrupt in the main thread at the wrong
                 # moment (inside Condition.wait) can lose the wake-up of a blocked get, and the
                 # writer would never see the end of the frames. Ingest defers the first Ctrl-C to
-                # safe points (prism.pipeline.interrupt); this covers a second one, or a caller
+                # safe points (prism.core.interrupt); this covers a second one, or a caller
                 # that does not defer.
                 item = self._queue.get(timeout=POLL_SECONDS)
             except queue.Empty:

@@ -14,7 +14,7 @@ import os
 from pathlib import Path
 from typing import Iterable
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 
 _BLOCK = 4 << 20
 

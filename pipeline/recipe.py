@@ -34,7 +34,7 @@ import hashlib
 import json
 from typing import Any, Iterable, Mapping
 
-from prism.pipeline.errors import plural
+from prism.core.errors import plural
 
 #: The recipe's ingest facts: key -> (where in the clip's attributes, the name in messages).
 _INGEST_FACTS = (

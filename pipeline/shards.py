@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from typing import Sequence, TypeVar
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 
 T = TypeVar("T")
 

@@ -39,10 +39,10 @@ import numpy as np
 import zarr
 from zarr.codecs import BloscCodec
 
-from prism.pipeline.errors import InputError, PrismError
+from prism.core.errors import InputError, PrismError
 from prism.pipeline.recipe import clip_recipe, recipes_digest
 from prism.pipeline.shard_files import ShardFiles
-from prism.pipeline.version import __version__
+from prism.core.version import __version__
 from prism.pipeline.zarr_metadata import grow_array, set_group_attributes
 
 log = logging.getLogger(__name__)

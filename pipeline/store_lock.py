@@ -35,7 +35,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator, Sequence
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 
 log = logging.getLogger(__name__)
 

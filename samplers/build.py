@@ -20,10 +20,10 @@ import numpy as np
 
 from prism.manifests.schema import SPLIT_NAMES, ClipEntry, Manifest, store_record
 from prism.manifests.splits import SPLITS
-from prism.pipeline.errors import InputError, plural
-from prism.pipeline.paths import default_manifest_dir
+from prism.core.errors import InputError, plural
+from prism.core.paths import default_manifest_dir
 from prism.pipeline.store import Store
-from prism.pipeline.version import __version__
+from prism.core.version import __version__
 from prism.samplers.clips import ClipInfo, store_clip_infos
 from prism.samplers.intervals import AUTO, IntervalSpec, parse_interval, resolve_intervals
 from prism.samplers.motion import motion_at

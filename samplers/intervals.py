@@ -21,7 +21,7 @@ import re
 from dataclasses import dataclass, field
 from typing import Mapping, Sequence
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.samplers.clips import ClipInfo
 from prism.samplers.motion import measured_intervals
 

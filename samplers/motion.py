@@ -44,7 +44,7 @@ from typing import Any, Callable, Mapping, Sequence
 import cv2
 import numpy as np
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.pipeline.store import Clip
 
 log = logging.getLogger(__name__)

@@ -17,7 +17,7 @@ from typing import Any, Mapping
 import cv2
 import numpy as np
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 
 # BGR, colour-blind-friendly (Okabe-Ito).
 _PALETTE = [(178, 114, 0), (0, 94, 213), (115, 158, 0), (167, 121, 204), (233, 180, 86), (66, 228, 240), (0, 0, 0)]

@@ -55,7 +55,7 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from prism.manifests.splits import SPLITS, hyperkvasir_video_id, official_split, paper_video_order
-from prism.pipeline.errors import InputError, plural
+from prism.core.errors import InputError, plural
 from prism.samplers.clips import ClipInfo
 
 log = logging.getLogger(__name__)

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.samplers.clips import ClipInfo
 from prism.samplers.splits import SplitPart
 

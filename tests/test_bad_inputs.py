@@ -27,11 +27,11 @@ import torch
 import typer.main
 from typer.testing import CliRunner
 
-from prism.pipeline.cli import app as data_app
-from prism.pipeline.demo import app as demo_app
+from prism.cli.data import app as data_app
+from prism.cli.demo import app as demo_app
 from prism.pipeline.store import Store
-from prism.train.cli.eval import app as eval_app
-from prism.train.cli.train import app as train_app
+from prism.cli.eval import app as eval_app
+from prism.cli.train import app as train_app
 from tests.cli_errors import assert_one_error_line, assert_only_error_line
 from tests.pipeline.ingest_fixtures import write_layout
 from tests.train.fixtures import make_manifest, make_store

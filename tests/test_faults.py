@@ -27,13 +27,13 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-import prism.pipeline.cli.ingest  # noqa: F401  (registers the command)
+import prism.cli.data.ingest  # noqa: F401  (registers the command)
 from prism.datasets import registry
 from prism.manifests.schema import load_manifest
-from prism.pipeline.cli import app as data_app
+from prism.cli.data import app as data_app
 from prism.pipeline.maps.run import MapsRequest, run_maps
 from prism.pipeline.store import Store, StoreError
-from prism.train.cli.train import app as train_app
+from prism.cli.train import app as train_app
 from prism.train.data import ManifestDataset
 from tests.cli_errors import assert_one_error_line
 from tests.pipeline.ingest_fixtures import write_layout
@@ -41,7 +41,7 @@ from tests.sampling_stores import make_store as make_sampling_store
 from tests.train.fixtures import make_manifest, make_store
 
 runner = CliRunner()
-PRISM_DATA = "import sys; from prism.pipeline.cli import main; sys.argv[0] = 'prism-data'; main()"
+PRISM_DATA = "import sys; from prism.cli.data import main; sys.argv[0] = 'prism-data'; main()"
 
 
 def _start(code: str, *argv: str, **kwargs) -> subprocess.Popen:
@@ -219,7 +219,7 @@ def test_kill_9_during_train_then_resume_logs_the_losses_of_an_uninterrupted_run
     assert sorted(expected) == [1, 2, 3, 4]
 
     run = tmp_path / "run"
-    code = "import sys; from prism.train.cli.train import main; sys.argv[0] = 'prism-train'; main()"
+    code = "import sys; from prism.cli.train import main; sys.argv[0] = 'prism-train'; main()"
     proc = _start(code, *_train_args(manifest, run))
     killed = _kill_when(proc, lambda: (run / "last.pt").is_file(), timeout=120)
     assert killed, f"training finished before the kill: {proc.stderr.read().decode()[-2000:]}"
@@ -454,7 +454,7 @@ def test_a_corrupt_chunk_read_in_a_dataloader_worker_is_still_one_line(corrupt_s
     # torch re-raises a worker's exception with the worker's traceback inside its message, and
     # an unclosed worker makes multiprocessing warn at exit: neither may follow the error line.
     _, manifest = corrupt_store
-    code = "import sys; from prism.train.cli.train import main; sys.argv[0] = 'prism-train'; main()"
+    code = "import sys; from prism.cli.train import main; sys.argv[0] = 'prism-train'; main()"
     proc = _start(code, "--manifest", str(manifest), "--preset", "baseline", "--out", str(tmp_path / "run"),
                   "--batch-size", "2", "--epochs", "1", "--workers", "1", "--device", "cpu")
     _, stderr = proc.communicate(timeout=180)

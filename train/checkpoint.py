@@ -33,9 +33,9 @@ from typing import Any
 
 import torch
 
-from prism.pipeline.errors import InputError
-from prism.pipeline.version import __version__
-from prism.train.models.weights import read_weights_file
+from prism.core.errors import InputError
+from prism.core.version import __version__
+from prism.models.weights import read_weights_file
 
 CHECKPOINT_FORMAT = "prism-checkpoint/1"
 

@@ -40,7 +40,7 @@ from typing import Any, Mapping, Sequence
 import pandas as pd
 import yaml
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.train import external, tables
 from prism.train.evaluate import PAPER_COLUMNS, RUN_SCHEMA
 

@@ -28,7 +28,7 @@ from typing import Any, Mapping
 
 import yaml
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.pipeline.atomic import write_atomic
 
 MAP_NAMES = ("edge", "lum")

@@ -16,8 +16,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from prism.pipeline.cameras import scaled_K
-from prism.pipeline.errors import InputError
+from prism.core.cameras import scaled_K
+from prism.core.errors import InputError
 from prism.pipeline.store import Store, StoreError
 
 

@@ -26,7 +26,7 @@ from typing import Literal
 
 import numpy as np
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 
 __all__ = [
     "DEPTH_FORMATS",

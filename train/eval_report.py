@@ -24,7 +24,7 @@ from typing import Any, Mapping, Sequence
 import cv2
 import numpy as np
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.pipeline.atomic import write_atomic
 from prism.train import metrics, plots, tables, trajectory_io
 from prism.train.evaluate import ClipEvaluation, ClipSpec, EvalResult, FrameBatch

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.train import metrics
 from prism.train.evaluate import PAPER_COLUMNS, RUN_SCHEMA, EvalOptions, pose_over_clips, table_row
 

@@ -30,7 +30,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from prism.pipeline.errors import ShapeError, check_last_dim
+from prism.core.errors import ShapeError, check_last_dim
 
 __all__ = [
     "ALIGN_CORNERS",

@@ -6,7 +6,7 @@
     dexined:FILE          an official DexiNed checkpoint, into EdgeNet (stage 1 fine-tuning)
 
 Extra input channels of a widened first convolution start from the mean RGB kernel (see
-prism.train.models.resnet.widen_first_conv). Every missing, unexpected, skipped or adapted key is
+prism.models.resnet.widen_first_conv). Every missing, unexpected, skipped or adapted key is
 reported in the returned lines; strict loading turns a missing or unexpected key into an error.
 
 `init_record` is what a run records of its start (config.yaml's record section and every
@@ -20,11 +20,11 @@ from pathlib import Path
 
 from torch import nn
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.train.checkpoint import load_checkpoint
-from prism.train.models.monodepth2 import FILES as MONODEPTH2_FILES
-from prism.train.models.monodepth2 import load_monodepth2
-from prism.train.models.resnet import load_torchvision_resnet
+from prism.models.monodepth2 import FILES as MONODEPTH2_FILES
+from prism.models.monodepth2 import load_monodepth2
+from prism.models.resnet import load_torchvision_resnet
 
 KINDS = ("monodepth2", "resnet", "checkpoint", "dexined")
 
@@ -92,7 +92,7 @@ def initialise(task: nn.Module, spec: str) -> list[str]:
     if kind == "dexined":
         if "edgenet" not in models:
             raise InputError("--init", "DexiNed weights fit the edgenet preset")
-        from prism.train.models.dexined import load_dexined
+        from prism.models.dexined import load_dexined
 
         return [load_dexined(models["edgenet"], path).summary()]
     payload = load_checkpoint(path)

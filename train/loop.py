@@ -59,12 +59,12 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from prism.pipeline.errors import InputError, PrismError
+from prism.core.errors import InputError, PrismError
 from prism.train.checkpoint import first_nonfinite, link_checkpoint, load_checkpoint, save_checkpoint
 from prism.train.config import TrainConfig, from_dict, save_yaml
 from prism.train.board import open_board, preview_disparity
 from prism.train.data import Batch, ManifestDataset, collate
-from prism.train.devices import resolve_device
+from prism.core.devices import resolve_device
 from prism.train.flip import flip_batch, flip_draws
 from prism.train.metrics import DepthOptions
 from prism.train.task import DepthPoseTask, EdgeNetTask

@@ -21,7 +21,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
-from prism.pipeline.errors import ShapeError
+from prism.core.errors import ShapeError
 from prism.train.geometry import (
     ALIGN_CORNERS,
     at_least_float32,

@@ -23,7 +23,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 
 __all__ = ["RECORD_KEY", "ALLOW_FLAG", "MAP_OPTIONS", "provenance", "clip_provenance", "describe", "differences",
            "extractor_kind", "extractor_spec", "maps_options", "training_record", "MapsCheck", "check_maps",

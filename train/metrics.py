@@ -38,7 +38,7 @@ from typing import Literal, Sequence
 
 import numpy as np
 
-from prism.pipeline.errors import InputError, PrismError, ShapeError
+from prism.core.errors import InputError, PrismError, ShapeError
 
 __all__ = [
     "DEPTH_METRICS",

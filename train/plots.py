@@ -20,7 +20,7 @@ from typing import Sequence
 import cv2
 import numpy as np
 
-from prism.pipeline.errors import ShapeError
+from prism.core.errors import ShapeError
 
 __all__ = [
     "DEPTH_COLOURMAP",

@@ -51,9 +51,9 @@ import cv2
 import numpy as np
 
 from prism.datasets.source import ClipSource, SourceFrame, SourceInfo, VideoClipSource, make_clip_id, read_rgb
-from prism.pipeline.errors import InputError, PrismError
+from prism.core.errors import InputError, PrismError
 from prism.pipeline.store import COMPLETE, Store
-from prism.pipeline.video_writer import VideoWriter  # libx264 CRF 18, else MPEG-4 q 2; odd sides padded
+from prism.core.video_writer import VideoWriter  # libx264 CRF 18, else MPEG-4 q 2; odd sides padded
 from prism.train import map_record, plots, trajectory_io
 from prism.train.eval_report import write_json
 from prism.train.evaluate import ClipSpec, Predictor, chain_poses, check_clip_inputs, predict_batches

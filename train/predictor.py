@@ -19,8 +19,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from prism.pipeline.errors import InputError
-from prism.train.devices import resolve_device
+from prism.core.errors import InputError
+from prism.core.devices import resolve_device
 from prism.train.checkpoint import load_checkpoint
 from prism.train.config import TrainConfig, from_dict
 from prism.train.evaluate import FrameBatch

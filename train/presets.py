@@ -20,7 +20,7 @@ stage 3 refuses `edge_loss: none`.
 
 from __future__ import annotations
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.train.config import TrainConfig, merge
 
 _INPUTS = {

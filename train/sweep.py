@@ -48,7 +48,7 @@ from typing import Any, Callable, Iterator, Sequence
 
 import yaml
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.pipeline.atomic import write_atomic
 from prism.train.presets import CONFIGURATIONS, PRESETS, WITH_STAGE3
 
@@ -74,7 +74,7 @@ FOREIGN = "holds files but no config.yaml: not a run this sweep started; move th
 INTERRUPTED = 130
 
 #: What each run starts (with the run's arguments after it): prism-train, in this environment.
-TRAIN_PROGRAM = (sys.executable, "-m", "prism.train.cli.train")
+TRAIN_PROGRAM = (sys.executable, "-m", "prism.cli.train")
 
 
 def entry_preset(entry: str) -> tuple[str, tuple[str, ...]]:
@@ -431,7 +431,7 @@ if [ "$flags" = skip ]; then
 fi
 export TQDM_MININTERVAL=${{TQDM_MININTERVAL:-60}}
 # --standalone: a free rendezvous port per task, so tasks sharing a node do not collide.
-exec torchrun --standalone --nproc_per_node "${{GPUS:-{gpus}}}" -m prism.train.cli.train "$@" $flags
+exec torchrun --standalone --nproc_per_node "${{GPUS:-{gpus}}}" -m prism.cli.train "$@" $flags
 """
 
 

@@ -22,9 +22,9 @@ from prism.train.config import TrainConfig
 from prism.train.data import Batch
 from prism.train.geometry import pose_vec_to_matrix
 from prism.train.losses import EdgeMaps, LossWeights, multiscale_view_synthesis_loss, supervised_l1
-from prism.train.models.depth_net import DepthNet
-from prism.train.models.dexined import EdgeNet
-from prism.train.models.pose_net import PoseNet
+from prism.models.depth_net import DepthNet
+from prism.models.dexined import EdgeNet
+from prism.models.pose_net import PoseNet
 
 #: DexiNed's per-output loss weights (6 side outputs, then the fused one).
 DEXINED_OUTPUT_WEIGHTS = (0.7, 0.7, 1.1, 1.1, 0.3, 0.3, 1.3)

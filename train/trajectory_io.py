@@ -20,7 +20,7 @@ from typing import Literal
 
 import numpy as np
 
-from prism.pipeline.errors import InputError, ShapeError
+from prism.core.errors import InputError, ShapeError
 
 __all__ = [
     "Trajectory",

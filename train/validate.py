@@ -22,7 +22,7 @@ from typing import Any, Iterable
 import torch
 from torch import nn
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.pipeline.store import Store
 from prism.train.data import Batch
 from prism.train.geometry import disp_to_depth

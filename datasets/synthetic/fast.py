@@ -114,7 +114,7 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
     s_cam = _camera_s(scene, origin)
     f0 = float(scene.surface_residual(origin[None], s_guess=np.array([s_cam]))[0])
     if not f0 > 0:
-        from prism.pipeline.errors import InputError
+        from prism.core.errors import InputError
 
         raise InputError("pose", f"camera centre {origin.tolist()} is not inside the colon (f = {f0:.3f} mm)")
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 
 FIELDS = ("circle", "octagon", "none")
 OCTAGON_CUT = 1.65

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from prism.datasets.synthetic.scene import ColonScene, _series, _smooth_series
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 
 logger = logging.getLogger(__name__)
 

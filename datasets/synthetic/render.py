@@ -38,7 +38,7 @@ from prism.datasets.synthetic.fields import field_mask
 from prism.datasets.synthetic.path import CameraPath
 from prism.datasets.synthetic.scene import ColonScene
 from prism.datasets.synthetic.trace import trace_rays
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 
 logger = logging.getLogger(__name__)
 

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from prism.datasets.synthetic.texture import SurfaceTexture, make_texture
-from prism.pipeline.errors import InputError, check_last_dim
+from prism.core.errors import InputError, check_last_dim
 
 logger = logging.getLogger(__name__)
 

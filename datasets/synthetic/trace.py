@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from prism.datasets.synthetic.scene import LOCAL_WINDOW_MM, RMIN_WINDOWS_MM, ColonScene
-from prism.pipeline.errors import InputError, ShapeError
+from prism.core.errors import InputError, ShapeError
 
 MIN_STEP_MM = 0.08
 MIN_STEP_PER_MM = 0.0025

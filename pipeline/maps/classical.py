@@ -28,7 +28,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from prism.pipeline.errors import ShapeError
+from prism.core.errors import ShapeError
 
 EDGE_EXTRACTOR = "classical-edges/2"
 LUM_EXTRACTOR = "classical-lum/2"

@@ -15,7 +15,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.pipeline.maps import classical
 
 MAP_NAMES = ("edge", "lum")

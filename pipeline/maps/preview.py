@@ -26,7 +26,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.pipeline.store import Store
 
 #: Rows in display order; rgb is always there, the others where the clip has them.

@@ -16,7 +16,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from prism.pipeline.errors import InputError, PrismError
+from prism.core.errors import InputError, PrismError
 from prism.pipeline.maps.extractors import (
     Extractor,
     classical_edge_extractor,
@@ -24,9 +24,9 @@ from prism.pipeline.maps.extractors import (
     file_sha256,
     parse_spec,
 )
-from prism.pipeline.interrupt import current as current_interrupt, deferred_interrupt
+from prism.core.interrupt import current as current_interrupt, deferred_interrupt
 from prism.pipeline.store import Store
-from prism.pipeline.worker_pool import report_progress, run_in_pool
+from prism.core.worker_pool import report_progress, run_in_pool
 
 log = logging.getLogger(__name__)
 
@@ -253,7 +253,7 @@ _worker_state: tuple[Store, list[Extractor], MapsRequest] | None = None
 
 
 def _worker_init(store_path: str, request: MapsRequest) -> None:
-    """Per worker process (`prism.pipeline.worker_pool`): the store opened and the extractors
+    """Per worker process (`prism.core.worker_pool`): the store opened and the extractors
     built once for all the clips it takes, with one torch thread (the pool limits OpenCV's, and
     torch's only where it is loaded before this)."""
     global _worker_state

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from prism.datasets.c3vd import decode_depth, read_poses, sequence_name, split_of
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 
 
 def _pose_line(m: np.ndarray) -> str:
@@ -91,7 +91,7 @@ def test_real_calibration_file_is_the_official_camera(shared_data):
     path = shared_data / "c3vd" / "calibration" / "cfhq190l_omnidirectional_values.txt"
     if not path.is_file():
         pytest.skip("real C3VD calibration absent")
-    from prism.pipeline.cameras import C3VD_CAMERA, load_c3vd_calibration
+    from prism.core.cameras import C3VD_CAMERA, load_c3vd_calibration
 
     camera = load_c3vd_calibration(path)
     for key in ("width", "height", "cx", "cy", "c", "d", "e"):

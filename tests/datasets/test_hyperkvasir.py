@@ -19,7 +19,7 @@ from prism.datasets.hyperkvasir import (
 )
 from prism.datasets.synthetic.writers import plan_clips
 from prism.datasets.synthetic.writers.hyperkvasir import label_csv_text
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 
 # Role k of the synthetic layout (clip k mod 9): category, exact score.
 ROLE_LABELS = [("2-3", 2), ("0-1", None), ("2-3", None), ("2-3", None), ("2-3", None), ("0-1", 1), ("2-3", 3),

@@ -11,7 +11,7 @@ import pytest
 
 from prism.datasets.synthetic.writers import plan_clips, render_clip_frame, write_dataset
 from prism.datasets.synthetic.writers.pooled import AHEAD_PER_WORKER, PooledRenderer
-from prism.pipeline.errors import InputError, PrismError
+from prism.core.errors import InputError, PrismError
 
 
 def _digests(root: Path) -> dict[str, str]:

@@ -15,8 +15,8 @@ from prism.datasets.synthetic import (
     render_sequence,
     trace_rays,
 )
-from prism.pipeline.cameras import C3VD_CAMERA, KannalaBrandt, PinholeRadTan
-from prism.pipeline.errors import InputError
+from prism.core.cameras import C3VD_CAMERA, KannalaBrandt, PinholeRadTan
+from prism.core.errors import InputError
 
 W, H = 96, 80
 FIELDS_OF_FRAME = ("rgb", "depth", "pose", "valid", "occlusion", "fold_edges", "shading", "albedo",

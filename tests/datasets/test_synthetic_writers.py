@@ -34,8 +34,8 @@ from prism.datasets.synthetic.writers import (
 from prism.datasets.synthetic.writers import c3vd, endomapper, hyperkvasir, segcol
 from prism.datasets.synthetic.writers.overlays import SCOPEGUIDE_RGB, draw_overlay
 from prism.datasets.synthetic.writers.polylines import draw_polylines, mask_to_polylines
-from prism.pipeline.cameras import KannalaBrandt, hyperkvasir_default_camera, load_endomapper_xml
-from prism.pipeline.errors import InputError, PrismError, ShapeError
+from prism.core.cameras import KannalaBrandt, hyperkvasir_default_camera, load_endomapper_xml
+from prism.core.errors import InputError, PrismError, ShapeError
 
 SMALL = (96, 80)
 DEPTH_QUANTUM_MM = 100 / 65535

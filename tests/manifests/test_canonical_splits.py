@@ -16,7 +16,7 @@ from prism.manifests.splits import (
     paper_video_ids,
     paper_video_order,
 )
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 
 
 def test_c3vd_split_is_the_papers_15_3_4_split():

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from prism.manifests.schema import MANIFEST_SCHEMA, ClipEntry, Manifest, ManifestError, load_manifest
-from prism.pipeline.errors import PrismError
+from prism.core.errors import PrismError
 from prism.pipeline.store import Store
 from prism.samplers.build import SampleOptions, build_manifest
 from tests.sampling_stores import K_TEST, make_store, write_clip

@@ -16,7 +16,7 @@ from prism.manifests.official import (
     warning_for_test_clips,
 )
 from prism.manifests.schema import ManifestError
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.samplers.build import SampleOptions, build_manifest
 from tests.sampling_stores import make_store
 

@@ -14,14 +14,14 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-import prism.pipeline.cli  # noqa: F401  (registers the commands)
+import prism.cli.data  # noqa: F401  (registers the commands)
 from prism.manifests.schema import ManifestError, load_manifest
-from prism.pipeline.cli.app import app as data_app
+from prism.cli.app import app as data_app
 from prism.pipeline.maps.classical import classical_edges
 from prism.pipeline.maps.extractors import Extractor, classical_edge_extractor
 from prism.pipeline.maps.run import maps_for_clip
 from prism.pipeline.store import Store
-from prism.train.cli.train import app as train_app
+from prism.cli.train import app as train_app
 from tests.cli_errors import assert_one_error_line
 from tests.pipeline.ingest_fixtures import hyperkvasir_raw
 

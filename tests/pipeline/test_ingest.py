@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-import prism.pipeline.cli  # noqa: F401  (registers the commands)
-from prism.pipeline.cameras import load_endomapper_xml, paper_target_pinhole, save_camera_yaml
-from prism.pipeline.cli.app import app
+import prism.cli.data  # noqa: F401  (registers the commands)
+from prism.core.cameras import load_endomapper_xml, paper_target_pinhole, save_camera_yaml
+from prism.cli.app import app
 from prism.pipeline.provenance import content_hash
 from prism.pipeline.store import Store
-from prism.pipeline.version import __version__
+from prism.core.version import __version__
 from tests.cli_errors import assert_one_error_line
 from tests.pipeline.ingest_fixtures import render_tube, store_contents, tube_pose, write_layout
 
@@ -54,7 +54,7 @@ def _hk_videos(raw: Path) -> dict[str, Path]:
 
 
 def test_hyperkvasir_stores_every_decoded_frame_with_its_provenance(raw, hk_store):
-    from prism.pipeline.decode import decode_frames
+    from prism.core.decode import decode_frames
 
     store = Store(hk_store)
     videos = _hk_videos(raw)

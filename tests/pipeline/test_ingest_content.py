@@ -27,8 +27,8 @@ import pytest
 import zarr
 
 from prism.datasets.registry import enumerate_dataset
-from prism.pipeline.cameras import paper_target_pinhole
-from prism.pipeline.frames import center_square_crop, plan_frames
+from prism.core.cameras import paper_target_pinhole
+from prism.core.frames import center_square_crop, plan_frames
 from prism.pipeline.ingest import INGEST_FORMAT, IngestOptions, run_ingest
 from prism.pipeline.store import Store
 from tests.pipeline.ingest_fixtures import write_layout
@@ -119,7 +119,7 @@ def test_stored_bytes_equal_the_pinned_digest(store):
 
 def test_stored_frames_equal_the_sequential_decode_and_plan(raw, store):
     from prism.datasets.hyperkvasir import default_camera
-    from prism.pipeline.decode import decode_frames
+    from prism.core.decode import decode_frames
 
     videos = sorted((raw / "hk").rglob("*.avi"))
     assert len(videos) == 2

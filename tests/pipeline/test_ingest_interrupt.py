@@ -46,7 +46,7 @@ def _groups(out: Path) -> int:
 
 
 def _start(raw: Path, out: Path, workers: int, stderr=subprocess.DEVNULL) -> subprocess.Popen:
-    code = "import sys; from prism.pipeline.cli import main; sys.argv[0] = 'prism-data'; main()"
+    code = "import sys; from prism.cli.data import main; sys.argv[0] = 'prism-data'; main()"
     # SIGINT as a terminal delivers it, even when the tests run where it is ignored (a
     # background job inherits SIG_IGN, and Python then never raises KeyboardInterrupt).
     return subprocess.Popen([sys.executable, "-c", code, "ingest", "hyperkvasir", "--root", str(raw), "--out", str(out),
@@ -234,7 +234,7 @@ class _Unreadable:
         return getattr(self._source, name)
 
     def validate(self):
-        from prism.pipeline.errors import InputError
+        from prism.core.errors import InputError
 
         raise InputError(self._source.path, "cannot open as a video (test)")
 
@@ -313,7 +313,7 @@ def test_ctrl_c_stops_every_worker_at_once_and_starts_no_queued_clip(raw_and_ref
 
 def test_ctrl_c_kills_a_worker_that_does_not_stop_within_the_grace_period(raw_and_reference, tmp_path,
                                                                          monkeypatch):
-    from prism.pipeline import worker_pool
+    from prism.core import worker_pool
 
     monkeypatch.setattr(worker_pool, "STOP_GRACE_SECONDS", 1.0)
     raw, reference = raw_and_reference

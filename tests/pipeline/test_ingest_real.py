@@ -12,14 +12,14 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-import prism.pipeline.cli  # noqa: F401  (registers the commands)
+import prism.cli.data  # noqa: F401  (registers the commands)
 from prism.datasets.hyperkvasir import default_camera
 from prism.datasets.synthetic.writers.video import VideoWriter
 from prism.datasets.c3vd import read_poses
-from prism.pipeline.cameras import PinholeRadTan, load_c3vd_calibration, paper_target_pinhole, save_camera_yaml
-from prism.pipeline.cli.app import app
-from prism.pipeline.decode import probe_video
-from prism.pipeline.frames import center_square_crop, plan_frames
+from prism.core.cameras import PinholeRadTan, load_c3vd_calibration, paper_target_pinhole, save_camera_yaml
+from prism.cli.app import app
+from prism.core.decode import probe_video
+from prism.core.frames import center_square_crop, plan_frames
 from prism.pipeline.store import Store
 
 runner = CliRunner()
@@ -183,8 +183,8 @@ def test_real_h264_video_with_b_frames_stores_every_frame_once_in_order(shared_d
     np.testing.assert_array_equal(clip.read("frame_index"), np.arange(600))
     # An independent decode: one thread, no timestamps, frames counted as they come out, each
     # resampled by the same plan (BT.709 4:2:0: from its planes, `FramePlan.rgb_from_yuv`).
-    from prism.pipeline.decode import Yuv420
-    from prism.pipeline.frames import Crop, plan_frames
+    from prism.core.decode import Yuv420
+    from prism.core.frames import Crop, plan_frames
 
     plan = plan_frames(384, 192, Crop(96, 0, 192, 192), 48)
     with av.open(str(video)) as container:
@@ -201,7 +201,7 @@ def test_valid_mask_follows_the_real_endomapper_field_through_its_real_calibrati
     """Frames inside EndoMapper's real 720x540 field mask, undistorted with the real
     Kannala-Brandt calibration of that scope: the stored valid mask is the field carried
     through the same crop and undistortion."""
-    from prism.pipeline.cameras import load_opencv_fisheye_yaml
+    from prism.core.cameras import load_opencv_fisheye_yaml
 
     border = cv2.imread(str(_need(shared_data / "endomapper" / "endoscopy_borders.png")), cv2.IMREAD_GRAYSCALE) > 0
     camera = load_opencv_fisheye_yaml(_need(shared_data / "endomapper" / "kannala-brandt-settings.yaml"),

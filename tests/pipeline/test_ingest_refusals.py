@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-import prism.pipeline.cli  # noqa: F401  (registers the commands)
+import prism.cli.data  # noqa: F401  (registers the commands)
 from prism.datasets.source import ClipSource, SourceFrame, SourceInfo
-from prism.pipeline.cli.app import app
+from prism.cli.app import app
 from prism.pipeline.ingest import MIN_CAMERA_COVERAGE, IngestOptions, run_ingest
 from prism.pipeline.store import Store
 from tests.cli_errors import assert_one_error_line, assert_only_error_line

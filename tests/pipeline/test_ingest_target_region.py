@@ -16,11 +16,11 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-import prism.pipeline.cli  # noqa: F401  (registers the commands)
+import prism.cli.data  # noqa: F401  (registers the commands)
 from prism.datasets.synthetic.writers.video import VideoWriter
-from prism.pipeline.cameras import PinholeRadTan, paper_target_pinhole, save_camera_yaml
-from prism.pipeline.cli.app import app
-from prism.pipeline.frames import center_square_crop, plan_frames
+from prism.core.cameras import PinholeRadTan, paper_target_pinhole, save_camera_yaml
+from prism.cli.app import app
+from prism.core.frames import center_square_crop, plan_frames
 from prism.pipeline.ingest import IngestOptions, default_target, target_camera
 from prism.pipeline.store import Store
 from tests.cli_errors import assert_one_error_line, assert_only_error_line

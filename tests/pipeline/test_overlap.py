@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.pipeline.overlap import Background, BackgroundWriter, Prefetch
 
 

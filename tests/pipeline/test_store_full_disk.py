@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-import prism.pipeline.cli  # noqa: F401  (registers the commands)
+import prism.cli.data  # noqa: F401  (registers the commands)
 import prism.pipeline.shard_files as shard_files
-from prism.pipeline.cli.app import app
+from prism.cli.app import app
 from prism.pipeline.store import Store
 from tests.cli_errors import assert_one_error_line
 from tests.pipeline.ingest_fixtures import hyperkvasir_raw, write_layout

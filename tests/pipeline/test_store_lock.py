@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-import prism.pipeline.cli  # noqa: F401  (registers the commands)
+import prism.cli.data  # noqa: F401  (registers the commands)
 from prism.datasets.registry import enumerate_dataset
-from prism.pipeline.cli.app import app
+from prism.cli.app import app
 from prism.pipeline.shards import select_shard
 from prism.pipeline.store import Store
 from prism.pipeline.store_lock import StoreLockedError, ingest_lock

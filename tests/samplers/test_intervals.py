@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from prism.manifests.schema import load_manifest
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.samplers.build import SampleOptions, build_manifest, default_manifest_name
 from prism.samplers.clips import ClipInfo
 from prism.samplers.intervals import closest_interval, parse_interval, resolve_intervals

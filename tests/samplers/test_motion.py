@@ -146,7 +146,7 @@ def test_plot_shows_one_line_per_dataset(texture_store: Path, tmp_path: Path):
 
 def test_rendered_colon_motion_grows_with_speed_and_interval():
     synthetic = pytest.importorskip("prism.datasets.synthetic")
-    cameras = pytest.importorskip("prism.pipeline.cameras")
+    cameras = pytest.importorskip("prism.core.cameras")
     if not all(hasattr(synthetic, n) for n in ("make_scene", "make_path", "render_sequence")):
         pytest.skip("the synthetic renderer is not available")
     scene = synthetic.make_scene(3, length_mm=synthetic.required_length_mm(13, 0.4) + 10)

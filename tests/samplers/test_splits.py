@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from prism.manifests.splits import paper_video_order
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.samplers.clips import ClipInfo
 from prism.samplers.splits import (
     assign_splits,

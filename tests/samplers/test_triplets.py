@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.samplers.build import SampleOptions, build_manifest
 from prism.samplers.clips import ClipInfo
 from prism.samplers.splits import SplitPart

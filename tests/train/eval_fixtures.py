@@ -13,7 +13,7 @@ import numpy as np
 
 from prism.datasets.synthetic import make_path, make_scene, render_sequence
 from prism.manifests.schema import ClipEntry, Manifest, save_manifest, store_record
-from prism.pipeline.cameras import PinholeRadTan
+from prism.core.cameras import PinholeRadTan
 from prism.pipeline.maps.extractors import classical_edge_extractor, classical_lum_extractor
 from prism.pipeline.maps.run import maps_for_clip
 from prism.pipeline.store import Store

@@ -10,9 +10,9 @@ import torch
 def monodepth2_folder(folder: Path) -> dict[str, dict]:
     """Monodepth2's four mono_640x192 files, with its key names, built from our own modules
     (random weights: the layout and names are what matter); returns {file name: state dict}."""
-    from prism.train.models.depth_decoder import DepthDecoder
-    from prism.train.models.pose_decoder import PoseDecoder
-    from prism.train.models.resnet import ResNet
+    from prism.models.depth_decoder import DepthDecoder
+    from prism.models.pose_decoder import PoseDecoder
+    from prism.models.resnet import ResNet
 
     channels = (64, 64, 128, 256, 512)  # ResNet-18's feature widths
     folder.mkdir()

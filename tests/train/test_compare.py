@@ -13,9 +13,9 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.train import compare as cmp
-from prism.train.cli.eval import app
+from prism.cli.eval import app
 from prism.train.evaluate import RUN_SCHEMA
 from prism.train.tables import COLUMN_NAMES
 

@@ -18,10 +18,10 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.train import compare as cmp
 from prism.train import metrics
-from prism.train.cli.eval import app
+from prism.cli.eval import app
 from prism.train.config import merge, save_yaml
 from prism.train.eval_report import RunWriter
 from prism.train.evaluate import ClipEvaluation, ClipSpec, EvalOptions, EvalResult

@@ -8,8 +8,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from prism.pipeline.errors import InputError
-from prism.train.cli.train import build_config
+from prism.core.errors import InputError
+from prism.cli.train import build_config
 from prism.train.config import TrainConfig, from_dict, load_yaml, merge, save_yaml
 from prism.train.presets import PRESETS, preset_config
 

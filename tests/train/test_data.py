@@ -12,7 +12,7 @@ import torch
 import zarr
 from torch.utils.data import DataLoader
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.pipeline.store import StoreError
 from prism.train.data import ManifestDataset, _map_as_uint8, collate
 from prism.train.geometry import scale_intrinsics

@@ -28,7 +28,7 @@ def test_two_processes_split_the_epoch_and_only_rank_0_writes(tmp_path: Path):
     make_manifest(store, tmp_path / "m.json")
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     result = subprocess.run(
-        ["torchrun", "--nproc_per_node", "2", "--master_port", str(_free_port()), "-m", "prism.train.cli.train",
+        ["torchrun", "--nproc_per_node", "2", "--master_port", str(_free_port()), "-m", "prism.cli.train",
          "--manifest", str(tmp_path / "m.json"), "--preset", "baseline", "--device", "cpu", "--workers", "0",
          "--batch-size", "2", "--epochs", "1", "--log-every", "1", "--out", str(tmp_path / "run")],
         capture_output=True, text=True, env=env, timeout=240,

@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from prism.pipeline.errors import InputError, plural
+from prism.core.errors import InputError, plural
 from prism.pipeline.maps import classical
 from prism.pipeline.store import Store
 from prism.train import trajectory_io
 from prism.train.checkpoint import load_checkpoint, save_checkpoint
-from prism.train.cli.eval import app
+from prism.cli.eval import app
 from prism.train.evaluate import RUN_SCHEMA, FrameBatch
 from prism.train.loop import Trainer
 from prism.train.predict import VideoWriter
@@ -367,7 +367,7 @@ def dexined(setup):
 
     from prism.pipeline.maps.extractors import file_sha256
     from prism.pipeline.maps.learned import DEXINED_EXTRACTOR
-    from prism.train.models.dexined import EdgeNet
+    from prism.models.dexined import EdgeNet
 
     root = setup["root"]
     weights = root / "dexined" / "10_model.pth"

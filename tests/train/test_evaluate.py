@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.pipeline.store import Store
 from prism.train import metrics
 from prism.train.evaluate import (

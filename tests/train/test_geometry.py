@@ -8,7 +8,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from prism.pipeline.errors import ShapeError
+from prism.core.errors import ShapeError
 from prism.train import geometry as geo
 from prism.train.losses import photometric_error
 

@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.train.checkpoint import save_checkpoint
 from prism.train.init import init_record, initialise
-from prism.train.models.resnet import ResNet
+from prism.models.resnet import ResNet
 from prism.train.presets import preset_config
 from prism.train.task import DepthPoseTask
 from tests.train.monodepth2_files import monodepth2_folder as _monodepth2_folder

@@ -11,7 +11,7 @@ import pytest
 import torch
 import zarr
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.train.checkpoint import first_nonfinite, load_checkpoint
 from prism.train.config import from_dict
 from prism.train.data import ManifestDataset, collate

@@ -10,7 +10,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from prism.pipeline.errors import ShapeError
+from prism.core.errors import ShapeError
 from prism.train import geometry as geo
 from prism.train import losses as L
 

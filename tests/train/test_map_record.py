@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.pipeline.maps import classical
 from prism.pipeline.maps.extractors import Extractor, classical_edge_extractor
 from prism.pipeline.maps.learned import DEXINED_EXTRACTOR
@@ -22,7 +22,7 @@ from prism.pipeline.maps.run import maps_for_clip
 from prism.pipeline.store import Store
 from prism.train import map_record
 from prism.train.checkpoint import load_checkpoint
-from prism.train.cli.train import app
+from prism.cli.train import app
 from tests.cli_errors import assert_only_error_line as assert_one_error_line
 from tests.train.eval_fixtures import make_manifest, make_synthetic_store
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from prism.pipeline.errors import InputError, ShapeError
+from prism.core.errors import InputError, ShapeError
 from prism.train import metrics as m
 from prism.train.trajectory_io import quat_to_matrix
 from tests.conftest import shared_data_dir

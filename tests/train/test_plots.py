@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from prism.pipeline.errors import ShapeError
+from prism.core.errors import ShapeError
 from prism.train import plots
 
 

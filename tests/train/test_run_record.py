@@ -18,7 +18,7 @@ import yaml
 from typer.testing import CliRunner
 
 from prism.train.checkpoint import load_checkpoint
-from prism.train.cli.train import app, build_config
+from prism.cli.train import app, build_config
 from prism.train.config import RECORD_SECTION, from_dict
 from prism.train.loop import Trainer
 from prism.train.presets import PRESETS, WITH_STAGE3, preset_config, run_description

@@ -23,7 +23,7 @@ import yaml
 from typer.testing import CliRunner
 
 from prism.train import sweep as sweeps
-from prism.train.cli.sweep import app
+from prism.cli.sweep import app
 from prism.train.config import from_dict
 from tests.cli_errors import assert_only_error_line
 from tests.train.fixtures import make_manifest, make_store
@@ -101,7 +101,7 @@ def test_the_joint_entry_trains_stage_2_with_the_joint_edge_loss(data, tmp_path:
     assert yaml.safe_load((out / "sweep.yaml").read_text())["val_manifest"] == str(data["full"])
     script = (out / "sweep.sbatch").read_text()
     assert "#SBATCH --gres=gpu:2\n" in script and '--nproc_per_node "${GPUS:-2}"' in script
-    from prism.train.cli.train import build_config
+    from prism.cli.train import build_config
 
     config = build_config(data["full"], "dlpe", None, {"loss": {"edge_loss": "joint"}})
     assert config.run.stage == "2" and config.loss.edge_loss == "joint"
@@ -317,7 +317,7 @@ def test_a_foreign_folder_in_the_sweep_is_a_failed_run_left_untouched(data, tmp_
 
 
 def test_prism_train_sweep_is_dispatched_and_prism_train_alone_still_trains(monkeypatch, capsys):
-    from prism.pipeline.entry import prism_train
+    from prism.cli.entry import prism_train
 
     for argv, expect in ((["prism-train", "sweep", "--help"], "--presets"),
                          (["prism-train", "--help"], "prism-train sweep --help")):
@@ -349,7 +349,7 @@ def test_the_slurm_plan_runs_nothing_and_its_tasks_train_the_runs_a_local_sweep_
     script = out / "sweep.sbatch"
     text = script.read_text()
     assert "#SBATCH --array=0-1\n" in text and "#SBATCH --gres=gpu:1\n" in text
-    assert 'torchrun --standalone --nproc_per_node "${GPUS:-1}" -m prism.train.cli.train' in text
+    assert 'torchrun --standalone --nproc_per_node "${GPUS:-1}" -m prism.cli.train' in text
     subprocess.run(["bash", "-n", str(script)], check=True)
 
     bin_dir = tmp_path / "bin"  # the tasks' PATH: this environment's python and torchrun first

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.train import sweep as sweeps
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from prism.pipeline.errors import InputError, ShapeError
+from prism.core.errors import InputError, ShapeError
 from prism.train import trajectory_io as tio
 from tests.conftest import shared_data_dir
 

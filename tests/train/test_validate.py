@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from prism.pipeline.errors import InputError
+from prism.core.errors import InputError
 from prism.train.board import Board
 from prism.train.checkpoint import load_checkpoint
 from prism.train.data import Batch

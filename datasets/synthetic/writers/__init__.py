@@ -39,7 +39,7 @@ from prism.datasets.synthetic.writers.common import (
     render_clip_frame,
 )
 from prism.datasets.synthetic.writers.pooled import PooledRenderer
-from prism.pipeline.errors import InputError, PrismError
+from prism.core.errors import InputError, PrismError
 
 logger = logging.getLogger(__name__)
 

@@ -45,8 +45,8 @@ from prism.datasets.synthetic.writers.common import (
     write_frames,
     write_image,
 )
-from prism.pipeline.cameras import C3VD_CAMERA, Omnidirectional
-from prism.pipeline.errors import InputError
+from prism.core.cameras import C3VD_CAMERA, Omnidirectional
+from prism.core.errors import InputError
 
 logger = logging.getLogger(__name__)
 

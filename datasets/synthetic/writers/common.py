@@ -19,7 +19,7 @@ from typing import Any, Callable, Iterable, Iterator, Mapping
 import cv2
 import numpy as np
 
-from prism.pipeline.errors import InputError, PrismError, ShapeError
+from prism.core.errors import InputError, PrismError, ShapeError
 
 logger = logging.getLogger(__name__)
 

@@ -37,7 +37,7 @@ from prism.datasets.synthetic.writers.common import (
     relative,
 )
 from prism.datasets.synthetic.writers.video import write_clip_video
-from prism.pipeline.cameras import KannalaBrandt
+from prism.core.cameras import KannalaBrandt
 
 logger = logging.getLogger(__name__)
 

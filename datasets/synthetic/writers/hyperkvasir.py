@@ -47,7 +47,7 @@ from prism.datasets.synthetic.writers.common import (
 )
 from prism.datasets.synthetic.writers.overlays import OverlaySpec, draw_overlay, random_overlay
 from prism.datasets.synthetic.writers.video import write_clip_video
-from prism.pipeline.cameras import PinholeRadTan
+from prism.core.cameras import PinholeRadTan
 
 logger = logging.getLogger(__name__)
 

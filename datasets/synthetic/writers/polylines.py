@@ -12,7 +12,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from prism.pipeline.errors import ShapeError
+from prism.core.errors import ShapeError
 
 # Neighbour offsets (dy, dx): the 4-connected ones first, so a walk takes the step that
 # skips no pixel before a diagonal shortcut.

@@ -21,8 +21,8 @@ from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Iterator
 
 from prism.datasets.synthetic.writers.common import ClipRequest, render_clip_frame, scene_and_path
-from prism.pipeline.errors import PrismError
-from prism.pipeline.worker_pool import pool_processes, prepare_worker
+from prism.core.errors import PrismError
+from prism.core.worker_pool import pool_processes, prepare_worker
 
 #: Frames rendered ahead of the writer, per worker: enough to keep every worker busy while the
 #: writer encodes one.

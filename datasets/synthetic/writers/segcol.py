@@ -48,7 +48,7 @@ from prism.datasets.synthetic.writers.common import (
 )
 from prism.datasets.synthetic.writers.endomapper import endoscope_camera
 from prism.datasets.synthetic.writers.polylines import mask_to_polylines
-from prism.pipeline.cameras import KannalaBrandt
+from prism.core.cameras import KannalaBrandt
 
 logger = logging.getLogger(__name__)
 

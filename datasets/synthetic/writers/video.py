@@ -27,8 +27,8 @@ from typing import Callable
 import numpy as np
 
 from prism.datasets.synthetic.writers.common import ClipRequest, FrameSource, Progress, write_frames
-from prism.pipeline import video_writer
-from prism.pipeline.video_writer import PIXEL_FORMAT, Encoder
+from prism.core import video_writer
+from prism.core.video_writer import PIXEL_FORMAT, Encoder
 
 __all__ = ["CODEC", "CODEC_OPTIONS", "ENCODER", "PIXEL_FORMAT", "VideoWriter", "write_clip_video"]
 

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from prism.pipeline.errors import ShapeError
+from prism.core.errors import ShapeError
 from prism.pipeline.maps.classical import classical_edges, classical_luminance, specular_mask
 from prism.pipeline.maps.edge_quality import edge_f_measure
 

@@ -10,7 +10,7 @@ import pytest
 from prism.datasets.synthetic.path import make_path, required_length_mm
 from prism.datasets.synthetic.render import RenderedFrame, RenderOptions, render_sequence
 from prism.datasets.synthetic.scene import make_scene
-from prism.pipeline.cameras import PinholeRadTan
+from prism.core.cameras import PinholeRadTan
 from prism.pipeline.maps.classical import classical_edges, classical_luminance, linearise
 from prism.pipeline.maps.edge_quality import edge_f_measure
 

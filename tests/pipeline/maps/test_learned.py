@@ -13,13 +13,13 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from prism.pipeline.cli import app
+from prism.cli.data import app
 from prism.pipeline.maps.learned import DEXINED_EXTRACTOR, LUMNET_EXTRACTOR, dexined_extractor, lumnet_maps
 from prism.pipeline.maps.run import MapsRequest, run_maps
 from prism.pipeline.store import Store
 from prism.train.checkpoint import save_checkpoint
-from prism.train.models.dexined import EdgeNet
-from prism.train.models.lumnet import LumNet
+from prism.models.dexined import EdgeNet
+from prism.models.lumnet import LumNet
 
 SIZE = 64  # a multiple of 16 and 32: neither network pads, so a direct call sees the same input
 N_FRAMES = 3

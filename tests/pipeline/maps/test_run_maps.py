@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from prism.pipeline.cli import app
-from prism.pipeline.errors import PrismError
+from prism.cli.data import app
+from prism.core.errors import PrismError
 from prism.pipeline.maps.extractors import Extractor
 from prism.pipeline.maps.run import (
     MapsRequest,
@@ -145,7 +145,7 @@ def _failing_maps(monkeypatch, error: Exception) -> None:
 
 
 def test_cli_names_each_failed_clip_once_and_advises_no_rerun_for_bad_input(tmp_path: Path, monkeypatch):
-    from prism.pipeline.errors import InputError
+    from prism.core.errors import InputError
 
     path = _store(tmp_path, n_clips=2)
     _failing_maps(monkeypatch, InputError("rgb", "frame 3: cannot be read"))

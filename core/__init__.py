@@ -1,0 +1,1 @@
+"""prism.core: the ground floor (placeholder)."""
