@@ -57,7 +57,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from bench._frames import bench_source  # noqa: E402
 from prism.datasets.registry import enumerate_dataset  # noqa: E402
 from prism.datasets.synthetic.writers import write_dataset  # noqa: E402
-from prism.core.cameras import hyperkvasir_default_camera, paper_target_pinhole  # noqa: E402
+from prism.datasets.hyperkvasir import hyperkvasir_default_camera, paper_target_pinhole
 from prism.pipeline.ingest import IngestOptions, decoder_threads, run_ingest  # noqa: E402
 
 SIZE = (720, 576)

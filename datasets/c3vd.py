@@ -12,7 +12,8 @@ The camera is C3VD's Scaramuzza omnidirectional model: from the released calibra
 when one is found under the root (`*omnidirectional_values.txt`), else the official
 constants; `--camera` overrides both. Frames are consecutive video frames at 29.97 fps.
 The paper's split (test cecum_t4_b, desc_t4_a, sigmoid_t3_b, trans_t4_b; val cecum_t4_a,
-sigmoid_t3_a, trans_t4_a; train the rest) comes from `prism.manifests.splits`.
+sigmoid_t3_a, trans_t4_a; train the rest) is shipped here, `datasets/data/c3vd_split.txt`
+(`paper_split`); every clip named after a C3VD sequence keeps it (`canonical_split`).
 """
 
 from __future__ import annotations
@@ -20,13 +21,16 @@ from __future__ import annotations
 import logging
 import re
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
 
-from prism.datasets.source import ClipSource, SourceFrame, SourceInfo, make_clip_id, numbered_files, read_grey, read_rgb
+from prism.core.cameras.omnidir import Omnidirectional
 from prism.core.errors import InputError
+from prism.datasets.source import (ClipSource, SourceFrame, SourceInfo, make_clip_id, numbered_files, read_grey,
+                                   read_rgb, shipped_lines)
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +45,21 @@ _DEPTH = re.compile(r"(\d+)_depth\.tiff?", re.I)
 _OCCLUSION = re.compile(r"(\d+)_occlusion\.png", re.I)
 #: Tolerance of the rigidity check of poses (the files hold ~6 significant digits).
 RIGID_TOLERANCE = 1e-3
+_SEQUENCE = re.compile(r"(cecum|desc|sigmoid|trans)_t[1-4]_[abc]")
+
+# C3VD's official constants (0-based; the released calibration file is 1-based, see loaders),
+# with the stretch matrix built as C3VD's renderer builds it (prism.core.cameras.omnidir's module doc).
+C3VD_CAMERA = Omnidirectional(
+    width=1350,
+    height=1080,
+    cx=678.544839263292,
+    cy=542.975887548343,
+    poly=(769.243600037458, 0.0, -8.12770624150226e-4, 6.25674244578925e-7, -1.19662182144280e-9),
+    c=0.999986882249990,
+    d=0.00288273829525059,
+    e=-0.00296316513429569,
+    stretch_order="column-major",
+)
 
 
 def sequence_name(folder_name: str) -> str:
@@ -48,12 +67,28 @@ def sequence_name(folder_name: str) -> str:
     return folder_name[: -len(LEGACY_SUFFIX)] if folder_name.endswith(LEGACY_SUFFIX) else folder_name
 
 
+@lru_cache(maxsize=None)
+def paper_split() -> dict[str, str]:
+    """C3VD sequence name (e.g. "cecum_t4_b") -> "train" | "val" | "test", as the paper used it."""
+    return dict(line.split() for line in shipped_lines("c3vd_split.txt"))
+
+
+def sequence_in(name: str) -> str | None:
+    """The C3VD sequence named inside `name` ("c3vd_cecum_t1_a", ".../trans_t4_b_under_review"), or None."""
+    match = _SEQUENCE.search(name)
+    return match.group(0) if match else None
+
+
+def canonical_split(name: str) -> str | None:
+    """The paper's split of the sequence named inside `name` (a clip id or a source path), or None
+    when it names no listed sequence (the registry asks this for every C3VD clip)."""
+    sequence = sequence_in(name)
+    return paper_split().get(sequence) if sequence else None
+
+
 def split_of(name: str) -> str:
     """The paper's split of a sequence ("train", "val" or "test"); unlisted sequences are train."""
-    from prism.manifests.splits import c3vd_sequence_name, c3vd_split
-
-    sequence = c3vd_sequence_name(sequence_name(name))
-    return c3vd_split().get(sequence, "train") if sequence else "train"
+    return canonical_split(sequence_name(name)) or "train"
 
 
 def decode_depth(code: np.ndarray, path: Path | str = "depth") -> np.ndarray:
@@ -237,7 +272,7 @@ def enumerate_clips(root: str | Path, camera: Any = None) -> tuple[list[C3VDClip
         InputError: no such folder, no sequence in it, two folders of one sequence, or an
             unreadable calibration file.
     """
-    from prism.core.cameras import C3VD_CAMERA, load_c3vd_calibration
+    from prism.core.cameras import load_c3vd_calibration
 
     root = Path(root)
     notes = []

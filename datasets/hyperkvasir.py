@@ -19,7 +19,11 @@ known, and reports how many it dropped for lack of one.
 
 No calibration is published: the default camera is the PRISM authors' C3VD-derived pinhole
 with radial distortion on the centre square (`hyperkvasir_default_camera`), continued over
-the full frame, so the ingest's crop (centre or auto) sees exactly that lens.
+the full frame, so the ingest's crop (centre or auto) sees exactly that lens. The authors
+undistorted it to `paper_target_pinhole`, the default target of every ingest.
+
+The paper's 31 training videos (`paper_video_ids`) and the order its reference concatenated
+them in (`paper_video_order`) are shipped here, `datasets/data/hyperkvasir_paper_*.txt`.
 """
 
 from __future__ import annotations
@@ -28,11 +32,14 @@ import csv
 import logging
 import re
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
-from prism.datasets.source import VideoClipSource, find_video_files, make_clip_id
+from prism.core.cameras._common import check_size
+from prism.core.cameras.pinhole import PinholeRadTan
 from prism.core.errors import InputError, plural
+from prism.datasets.source import VideoClipSource, find_video_files, make_clip_id, shipped_lines
 
 log = logging.getLogger(__name__)
 
@@ -193,10 +200,49 @@ class HyperKvasirClip(VideoClipSource):
         return default_camera(width, height)
 
 
+_UUID = re.compile(r"[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}")
+
+
+def hyperkvasir_default_camera(side: int = 288) -> PinholeRadTan:
+    """The C3VD-derived camera the PRISM authors used to undistort Hyper-Kvasir.
+
+    It is given on the 288x288 centre-square crop (fx 213.95, fy 213.84, cx 142.21,
+    cy 146.06, k1 -0.42234, k2 0.10654) and rescaled to a square crop of `side` pixels
+    with the pixel-centre convention of `scaled`, so that resizing the image and rescaling
+    the camera commute.
+    """
+    base = PinholeRadTan(288, 288, 213.95, 213.84, 142.21, 146.06, k1=-0.42234, k2=0.10654)
+    if side == 288:
+        return base
+    check_size("hyperkvasir_default_camera", side, side)
+    return base.scaled(side / 288, side / 288)
+
+
+# The PRISM authors' undistorted K on the 288x288 crop (184.99, 184.36, 138.94, 152.59) / 288.
+PAPER_TARGET_NORMALISED = {"fx": 0.64231, "fy": 0.64013, "cx": 0.48242, "cy": 0.52984}
+
+
+def paper_target_pinhole(size: int = 288, height: int | None = None) -> PinholeRadTan:
+    """The distortion-free pinhole the PRISM authors used, for a `size` x `size` image.
+
+    fx, cx are the normalised values times the width and fy, cy times the height, as with
+    any normalised K; at 288 this is exactly the authors' K (184.99, 184.36, 138.94, 152.59).
+    A target camera is a choice, not a measurement, so this plain product is the definition
+    (unlike a measured camera, which is rescaled with the pixel-centre convention).
+
+    Args:
+        size: image width, pixels (and height unless `height` is given).
+        height: image height, pixels (defaults to `size`).
+    """
+    width = size
+    height = size if height is None else height
+    n = PAPER_TARGET_NORMALISED
+    return PinholeRadTan(width, height, n["fx"] * width, n["fy"] * height, n["cx"] * width, n["cy"] * height)
+
+
+
 def default_camera(width: int, height: int):
     """The paper's Hyper-Kvasir camera on the centred square of side min(W, H), over the full frame."""
-    from prism.core.cameras import PinholeRadTan, hyperkvasir_default_camera
-
     side = min(width, height)
     square = hyperkvasir_default_camera(side)
     x0, y0 = (width - side) // 2, (height - side) // 2
@@ -327,7 +373,7 @@ def read_video_ids(spec: str) -> list[str]:
         InputError: the file is missing or empty, or the paper's list is not installed.
     """
     if spec == "paper":
-        return paper_video_ids()
+        return list(paper_video_ids())
     path = Path(spec)
     try:
         text = path.read_text(encoding="utf-8-sig")
@@ -344,14 +390,26 @@ def read_video_ids(spec: str) -> list[str]:
     return ids
 
 
-def paper_video_ids() -> list[str]:
-    """The 31 Hyper-Kvasir videos the PRISM paper trained on (shipped with prism.manifests)."""
-    from prism.manifests.splits import paper_video_ids as shipped
+@lru_cache(maxsize=None)
+def paper_video_ids() -> tuple[str, ...]:
+    """The 31 Hyper-Kvasir video ids (uuids, sorted) of the PRISM paper's training set."""
+    return tuple(shipped_lines("hyperkvasir_paper_videos.txt"))
 
-    try:
-        return list(shipped())
-    except (FileNotFoundError, OSError) as exc:
-        raise InputError("--videos paper", f"the paper's video list is not installed with prism.manifests ({exc})") from None
+
+@lru_cache(maxsize=None)
+def paper_video_order() -> tuple[str, ...]:
+    """The paper's 31 videos in the order its reference concatenated them for the frame-level split."""
+    order = tuple(shipped_lines("hyperkvasir_paper_order.txt"))
+    # Both files ship together; a mismatch is a packaging bug worth failing loudly on.
+    if sorted(order) != sorted(paper_video_ids()):
+        raise InputError("hyperkvasir_paper_order.txt", "does not hold the same ids as hyperkvasir_paper_videos.txt")
+    return order
+
+
+def video_id(name: str) -> str | None:
+    """The Hyper-Kvasir uuid inside `name` (a clip id or a source path), or None."""
+    match = _UUID.search(name.lower())
+    return match.group(0) if match else None
 
 
 def enumerate_clips(root: str | Path, bbps: str | None = None, videos: str | None = None,

@@ -15,6 +15,7 @@ import logging
 import os
 import re
 from dataclasses import dataclass, field
+from importlib import resources
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping
 
@@ -27,6 +28,20 @@ from prism.core.errors import InputError
 log = logging.getLogger(__name__)
 
 _CLIP_ID_UNSAFE = re.compile(r"[^A-Za-z0-9_.-]+")
+
+
+def shipped_lines(name: str) -> list[str]:
+    """The non-empty, non-comment lines of `datasets/data/<name>`, a fact shipped with prism.datasets
+    (the paper's splits: `c3vd_split.txt`, `hyperkvasir_paper_videos.txt`, `hyperkvasir_paper_order.txt`).
+
+    Raises:
+        InputError: the file is not installed (a broken installation).
+    """
+    try:
+        text = resources.files("prism.datasets").joinpath("data", name).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise InputError(f"prism.datasets data/{name}", f"not installed with prism.datasets ({exc})") from None
+    return [line.strip() for line in text.splitlines() if line.strip() and not line.lstrip().startswith("#")]
 
 
 def make_clip_id(dataset: str, name: str) -> str:

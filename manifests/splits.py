@@ -1,23 +1,20 @@
-"""Canonical split definitions shipped as package data (`manifests/data/`).
+"""Split names, and the split a dataset itself gives a clip.
 
-- `c3vd_split()`: the C3VD sequence split used by the PRISM paper (train 15, val 3, test 4).
-- `paper_video_ids()`: the 31 Hyper-Kvasir videos (BBPS 2-3) the paper trained on.
-- `paper_video_order()`: the order in which the paper's reference code concatenated those
-  videos before its sequential frame-level split (what the `prism` scheme needs to put the
-  same frames in the same splits).
+`SPLITS` and `normalise_split` are the vocabulary (a dataset's "valid" is our "val");
+`official_split` answers, for the samplers and the manifest checks alike, which split a clip
+belongs to by its dataset's own definition. The definitions are dataset facts and live with
+the datasets: the C3VD paper split in `prism.datasets.c3vd` (`paper_split`), the paper's
+Hyper-Kvasir videos and their order in `prism.datasets.hyperkvasir`.
 
-The schemes that use them live in `prism.samplers.splits`; this module only reads the files
-and matches store clips to their entries.
+The schemes that use them live in `prism.samplers.splits`.
 """
 
 from __future__ import annotations
 
-import re
-from functools import lru_cache
-from importlib import resources
 from typing import Any, Mapping
 
 from prism.core.errors import InputError
+from prism.datasets import registry
 
 #: The split names a manifest can hold ("all" is the union of the three).
 SPLITS = ("train", "val", "test")
@@ -33,15 +30,6 @@ _SPLIT_ALIASES = {
     "testing": "test",
 }
 
-_C3VD_SEQUENCE = re.compile(r"(cecum|desc|sigmoid|trans)_t[1-4]_[abc]")
-_UUID = re.compile(r"[0-9a-f]{8}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{4}-[0-9a-f]{12}")
-
-
-def _data_lines(name: str) -> list[str]:
-    """Non-empty, non-comment lines of package data file `name`."""
-    text = resources.files("prism.manifests").joinpath("data", name).read_text(encoding="utf-8")
-    return [line.strip() for line in text.splitlines() if line.strip() and not line.lstrip().startswith("#")]
-
 
 def normalise_split(name: str | None) -> str | None:
     """Map a dataset's split name ("train", "valid", "validation", ...) to train/val/test.
@@ -54,44 +42,6 @@ def normalise_split(name: str | None) -> str | None:
     if key not in _SPLIT_ALIASES:
         raise InputError("split", f"{name!r} is not a known split name; expected one of {sorted(_SPLIT_ALIASES)}")
     return _SPLIT_ALIASES[key]
-
-
-@lru_cache(maxsize=None)
-def c3vd_split() -> dict[str, str]:
-    """C3VD sequence name (e.g. "cecum_t4_b") -> "train" | "val" | "test", as the paper used it."""
-    table: dict[str, str] = {}
-    for line in _data_lines("c3vd_split.txt"):
-        sequence, split = line.split()
-        table[sequence] = normalise_split(split)
-    return table
-
-
-@lru_cache(maxsize=None)
-def paper_video_ids() -> tuple[str, ...]:
-    """The 31 Hyper-Kvasir video ids (uuids, sorted) of the PRISM paper's training set."""
-    return tuple(_data_lines("hyperkvasir_paper_videos.txt"))
-
-
-@lru_cache(maxsize=None)
-def paper_video_order() -> tuple[str, ...]:
-    """The paper's 31 videos in the order its reference concatenated them for the frame-level split."""
-    order = tuple(_data_lines("hyperkvasir_paper_order.txt"))
-    # Both files ship together; a mismatch is a packaging bug worth failing loudly on.
-    if sorted(order) != sorted(paper_video_ids()):
-        raise InputError("hyperkvasir_paper_order.txt", "does not hold the same ids as hyperkvasir_paper_videos.txt")
-    return order
-
-
-def c3vd_sequence_name(name: str) -> str | None:
-    """The C3VD sequence named inside `name` ("c3vd_cecum_t1_a", ".../trans_t4_b_under_review"), or None."""
-    match = _C3VD_SEQUENCE.search(name)
-    return match.group(0) if match else None
-
-
-def hyperkvasir_video_id(name: str) -> str | None:
-    """The Hyper-Kvasir uuid inside `name` (a clip id or a source path), or None."""
-    match = _UUID.search(name.lower())
-    return match.group(0) if match else None
 
 
 def official_split(dataset: str, clip_id: str, attrs: Mapping[str, Any] | None = None) -> str | None:
@@ -116,11 +66,9 @@ def official_split(dataset: str, clip_id: str, attrs: Mapping[str, Any] | None =
 
 
 def canonical_split(dataset: str, name: str) -> str | None:
-    """The split a canonical definition gives clip `name` of `dataset`, or None when it has none.
+    """The split a dataset's own definition gives clip `name` of `dataset`, or None when it has none.
 
-    Only C3VD has one (its sequence split); other datasets record their own split, or none.
+    The definitions live with the datasets (`prism.datasets.registry.canonical_split`): only C3VD
+    has one (the paper's sequence split); other datasets record their own split, or none.
     """
-    if dataset.lower() == "c3vd":
-        sequence = c3vd_sequence_name(name)
-        return c3vd_split().get(sequence) if sequence else None
-    return None
+    return registry.canonical_split(dataset, name)

@@ -30,6 +30,10 @@ from prism.core.errors import InputError
 
 logger = logging.getLogger(__name__)
 
+#: The format key of a prism training checkpoint: prism.train.checkpoint writes it, and
+#: prism.pipeline.maps.learned recognises a checkpoint by it when reading EdgeNet's weights.
+CHECKPOINT_FORMAT = "prism-checkpoint/1"
+
 #: An adapter turns a file tensor into the model's shape, or raises ValueError saying why not.
 #: It returns the new tensor and one sentence describing what it did (for the report).
 Adapter = Callable[[torch.Tensor, torch.Size], tuple[torch.Tensor, str]]

@@ -297,8 +297,8 @@ def check_finite_depth(depth: np.ndarray, where: str | Path, index: int) -> None
 def target_camera(options: IngestOptions, camera=None, crop: Crop | None = None):
     """The stored image's pinhole for `options.target` (see IngestOptions): "source" needs the
     source `camera` and its square `crop` (without them, as for a nominal K, the paper's)."""
-    from prism.core.cameras import (camera_from_dict, given_target_pinhole, paper_target_pinhole,
-                                        source_target_pinhole)
+    from prism.core.cameras import camera_from_dict, given_target_pinhole, source_target_pinhole
+    from prism.datasets.hyperkvasir import paper_target_pinhole
 
     if isinstance(options.target, dict):
         return given_target_pinhole(camera_from_dict(options.target, "--target"), options.size, "--target")

@@ -23,7 +23,7 @@ Three schemes (`--scheme`):
   video moves at most the videos at the two cut points.
 - ``dataset``: the split the dataset records in clip attr "split" (C3VD's paper split,
   SegCol's train/valid -> train/val); a C3VD clip without the attr gets the canonical split
-  of its sequence name (`prism.manifests.splits.c3vd_split`). Clips with no split are left
+  of its sequence name (`prism.datasets.c3vd.paper_split`). Clips with no split are left
   out and reported.
 - ``prism``: the PRISM paper's Hyper-Kvasir split, reproduced exactly. It is frame-level and
   sequential, so videos straddle splits and neighbouring frames leak across them: use it to
@@ -54,7 +54,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from prism.manifests.splits import SPLITS, hyperkvasir_video_id, official_split, paper_video_order
+from prism.datasets.hyperkvasir import paper_video_order, video_id as hyperkvasir_video_id
+from prism.manifests.splits import SPLITS, official_split
 from prism.core.errors import InputError, plural
 from prism.samplers.clips import ClipInfo
 

@@ -35,9 +35,7 @@ import torch
 
 from prism.core.errors import InputError
 from prism.core.version import __version__
-from prism.models.weights import read_weights_file
-
-CHECKPOINT_FORMAT = "prism-checkpoint/1"
+from prism.models.weights import CHECKPOINT_FORMAT, read_weights_file
 
 
 def save_checkpoint(payload: dict[str, Any], path: Path) -> None:

@@ -18,24 +18,20 @@ from prism.core.cameras.loaders import (
     load_opencv_fisheye_yaml,
     save_camera_yaml,
 )
-from prism.core.cameras.omnidir import C3VD_CAMERA, Omnidirectional
-from prism.core.cameras.pinhole import PinholeRadTan, hyperkvasir_default_camera, pinhole_from_K
+from prism.core.cameras.omnidir import Omnidirectional
+from prism.core.cameras.pinhole import PinholeRadTan, pinhole_from_K
 from prism.core.cameras.remap import (
     INVALID_COORDINATE,
-    PAPER_TARGET_NORMALISED,
     build_remap,
     convert_maps_fixed_point,
     given_target_pinhole,
-    paper_target_pinhole,
     remap_image,
     source_target_pinhole,
-    target_pinhole,
+    source_pinhole,
 )
 
 __all__ = [
-    "C3VD_CAMERA",
     "INVALID_COORDINATE",
-    "PAPER_TARGET_NORMALISED",
     "KannalaBrandt",
     "MODELS",
     "Omnidirectional",
@@ -44,16 +40,14 @@ __all__ = [
     "camera_from_dict",
     "convert_maps_fixed_point",
     "given_target_pinhole",
-    "hyperkvasir_default_camera",
     "load_c3vd_calibration",
     "load_camera_yaml",
     "load_endomapper_xml",
     "load_opencv_fisheye_yaml",
-    "paper_target_pinhole",
     "pinhole_from_K",
     "remap_image",
     "save_camera_yaml",
     "scaled_K",
+    "source_pinhole",
     "source_target_pinhole",
-    "target_pinhole",
 ]

@@ -185,7 +185,7 @@ def load_c3vd_calibration(path: str | os.PathLike) -> Omnidirectional:
     The file is one line of 11 numbers, `width height cx cy a0 a2 a3 a4 e f g` (the header is
     in the sibling `*_format.txt`, or may be the file's first line; either is checked when
     present). Conversions to this package's model, which give exactly C3VD's official constants
-    (`C3VD_CAMERA`):
+    (`prism.datasets.c3vd.C3VD_CAMERA`):
 
     - cx, cy are 1-based (OCamCalib is MATLAB code): 1 is subtracted from each.
     - The centre is already in (u, v) order: the header says `cx cy` and cx (679.5) is the

@@ -37,7 +37,7 @@ C3VD's ground truth (depth, normals, flow, occlusion) was made by that renderer:
 stored at pixel (u, v) is the z-depth along the renderer's ray through (u, v). Unprojecting
 it (and undistorting it into a pinhole) with any other ray puts the point elsewhere, by up to
 4.3 source pixels inside the image's mask for C3VD's calibration (|d - e| rho ~ 0.0058 x 740).
-So `C3VD_CAMERA` and `load_c3vd_calibration` use "column-major". The calibration file's
+So C3VD's constants (`prism.datasets.c3vd.C3VD_CAMERA`) and `load_c3vd_calibration` use "column-major". The calibration file's
 columns `e f g` are C3VD's c, d, e in that order (the example loader's names), the renderer's
 `Intrinsics(..., c, d, e)` arguments; the centre stays the file's 1-based value minus one,
 as in the example loader (the renderer's config file, which would settle both, is not
@@ -279,17 +279,3 @@ class Omnidirectional:
             "c": float(self.c), "d": float(self.d), "e": float(self.e), "stretch_order": self.stretch_order,
         }
 
-
-# C3VD's official constants (0-based; the released calibration file is 1-based, see loaders),
-# with the stretch matrix built as C3VD's renderer builds it (module doc).
-C3VD_CAMERA = Omnidirectional(
-    width=1350,
-    height=1080,
-    cx=678.544839263292,
-    cy=542.975887548343,
-    poly=(769.243600037458, 0.0, -8.12770624150226e-4, 6.25674244578925e-7, -1.19662182144280e-9),
-    c=0.999986882249990,
-    d=0.00288273829525059,
-    e=-0.00296316513429569,
-    stretch_order="column-major",
-)

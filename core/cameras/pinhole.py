@@ -288,17 +288,3 @@ def pinhole_from_K(K, width: int, height: int, dist: Sequence[float] = ()) -> Pi
     return PinholeRadTan(width, height, float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]),
                          k1=d[0], k2=d[1], p1=d[2], p2=d[3], k3=d[4])
 
-
-def hyperkvasir_default_camera(side: int = 288) -> PinholeRadTan:
-    """The C3VD-derived camera the PRISM authors used to undistort Hyper-Kvasir.
-
-    It is given on the 288x288 centre-square crop (fx 213.95, fy 213.84, cx 142.21,
-    cy 146.06, k1 -0.42234, k2 0.10654) and rescaled to a square crop of `side` pixels
-    with the pixel-centre convention of `scaled`, so that resizing the image and rescaling
-    the camera commute.
-    """
-    base = PinholeRadTan(288, 288, 213.95, 213.84, 142.21, 146.06, k1=-0.42234, k2=0.10654)
-    if side == 288:
-        return base
-    check_size("hyperkvasir_default_camera", side, side)
-    return base.scaled(side / 288, side / 288)

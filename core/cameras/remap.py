@@ -10,10 +10,10 @@ Target pixels whose ray is outside the source's valid field get the coordinate
 `INVALID_COORDINATE` (far outside any image), so cv2.remap fills them with the border value;
 pixels that merely fall outside the source image get their true, out-of-range coordinate.
 
-The default target is the normalised pinhole the PRISM authors undistorted Hyper-Kvasir to
-(`paper_target_pinhole`); `target_pinhole` selects another choice by name, and ingest's
-`--target` builds its pinhole with `source_target_pinhole` (the source's focal length on the
-stored crop) or `given_target_pinhole` (a camera YAML).
+Which target a stored image gets is ingest's choice: by default the normalised pinhole the
+PRISM authors undistorted Hyper-Kvasir to (`prism.datasets.hyperkvasir.paper_target_pinhole`,
+a dataset fact, kept with the dataset), or for `--target` the pinhole `source_target_pinhole`
+builds (the source's focal length on the stored crop) or `given_target_pinhole` (a camera YAML).
 """
 
 from __future__ import annotations
@@ -35,30 +35,6 @@ INVALID_COORDINATE = -10000.0
 # range, which the cast would turn into inf with a RuntimeWarning.
 FAR_COORDINATE = 1e7
 
-# The PRISM authors' undistorted K on the 288x288 crop (184.99, 184.36, 138.94, 152.59) / 288.
-PAPER_TARGET_NORMALISED = {"fx": 0.64231, "fy": 0.64013, "cx": 0.48242, "cy": 0.52984}
-
-TARGET_CHOICES = ("paper", "source")
-
-
-def paper_target_pinhole(size: int = 288, height: int | None = None) -> PinholeRadTan:
-    """The distortion-free pinhole the PRISM authors used, for a `size` x `size` image.
-
-    fx, cx are the normalised values times the width and fy, cy times the height, as with
-    any normalised K; at 288 this is exactly the authors' K (184.99, 184.36, 138.94, 152.59).
-    A target camera is a choice, not a measurement, so this plain product is the definition
-    (unlike a measured camera, which is rescaled with the pixel-centre convention).
-
-    Args:
-        size: image width, pixels (and height unless `height` is given).
-        height: image height, pixels (defaults to `size`).
-    """
-    width = size
-    height = size if height is None else height
-    n = PAPER_TARGET_NORMALISED
-    return PinholeRadTan(width, height, n["fx"] * width, n["fy"] * height, n["cx"] * width, n["cy"] * height)
-
-
 def _focal_lengths(source) -> tuple[float, float]:
     """(fx, fy) of any camera model, pixels: an omnidirectional camera's a0 is its focal length
     on the axis, stretched by c along x."""
@@ -67,26 +43,14 @@ def _focal_lengths(source) -> tuple[float, float]:
     return source.poly[0] * source.c, source.poly[0]
 
 
-def target_pinhole(source, width: int, height: int, choice: str = "paper") -> PinholeRadTan:
-    """Pick the target pinhole for undistorting `source` into a `width` x `height` image.
-
-    Choices:
-        "paper": `paper_target_pinhole` (the default; the authors' normalised K).
-        "source": the source's own focal length and principal point (for an omnidirectional
-            camera: f = a0 and its distortion centre), rescaled from the source image size
-            to the target size; it keeps the centre's magnification and crops the periphery.
-
-    Raises:
-        InputError: unknown choice.
-    """
-    if choice == "paper":
-        return paper_target_pinhole(width, height)
-    if choice == "source":
-        sx, sy = width / source.width, height / source.height
-        fx, fy = _focal_lengths(source)
-        return PinholeRadTan(width, height, fx * sx, fy * sy, (source.cx + 0.5) * sx - 0.5,
-                             (source.cy + 0.5) * sy - 0.5)
-    raise InputError("target", f"unknown target pinhole choice {choice!r}; expected one of {TARGET_CHOICES}")
+def source_pinhole(source, width: int, height: int) -> PinholeRadTan:
+    """The source's own focal length and principal point (for an omnidirectional camera: f = a0
+    and its distortion centre), rescaled from the source image size to `width` x `height`: it
+    keeps the centre's magnification and crops the periphery."""
+    sx, sy = width / source.width, height / source.height
+    fx, fy = _focal_lengths(source)
+    return PinholeRadTan(width, height, fx * sx, fy * sy, (source.cx + 0.5) * sx - 0.5,
+                         (source.cy + 0.5) * sy - 0.5)
 
 
 def source_target_pinhole(source, crop_side: int, size: int) -> PinholeRadTan:
@@ -114,7 +78,7 @@ def given_target_pinhole(camera, size: int, where: str) -> PinholeRadTan:
 
     The camera must be a distortion-free pinhole of a square image: of the stored size, or
     of any other side (1 for a normalised K), whose K is then scaled by size / side as plain
-    products (a target is a definition, as `paper_target_pinhole`).
+    products (a target is a definition, as the paper's target pinhole).
 
     Raises:
         InputError: naming `where`: another model, distortion, or a non-square image.
@@ -134,13 +98,12 @@ def given_target_pinhole(camera, size: int, where: str) -> PinholeRadTan:
     return PinholeRadTan(size, size, camera.fx * s, camera.fy * s, camera.cx * s, camera.cy * s)
 
 
-def build_remap(source, target: PinholeRadTan | None = None) -> tuple[np.ndarray, np.ndarray]:
+def build_remap(source, target: PinholeRadTan) -> tuple[np.ndarray, np.ndarray]:
     """The cv2.remap table that resamples images of `source` into the pinhole `target`.
 
     Args:
         source: any camera model (PinholeRadTan, KannalaBrandt, Omnidirectional).
-        target: a distortion-free PinholeRadTan (its width/height give the output size);
-            default `paper_target_pinhole(288)`, the PRISM authors' undistorted 288x288 camera.
+        target: a distortion-free PinholeRadTan (its width/height give the output size).
 
     Returns:
         (map_x, map_y): float32 arrays of shape (target.height, target.width), source pixel
@@ -150,8 +113,6 @@ def build_remap(source, target: PinholeRadTan | None = None) -> tuple[np.ndarray
     Raises:
         InputError: the target has distortion.
     """
-    if target is None:
-        target = paper_target_pinhole(288)
     if not isinstance(target, PinholeRadTan) or not target.is_distortion_free:
         raise InputError("target", f"the target of an undistortion must be a distortion-free pinhole, got {target!r}")
     u, v = np.meshgrid(np.arange(target.width, dtype=np.float64), np.arange(target.height, dtype=np.float64))

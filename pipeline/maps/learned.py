@@ -34,12 +34,11 @@ import torch.nn.functional as F
 
 from prism.core.errors import InputError
 from prism.pipeline.maps.extractors import Extractor, file_sha256
-from prism.train.checkpoint import CHECKPOINT_FORMAT
+from prism.core.devices import resolve_device
 from prism.models.dexined import EdgeNet
 from prism.models.lumnet import SIDE_MULTIPLE as LUMNET_SIDE_MULTIPLE
 from prism.models.lumnet import LumNet, load_shades
-from prism.core.devices import resolve_device
-from prism.models.weights import load_into, read_weights_file, strip_prefix
+from prism.models.weights import CHECKPOINT_FORMAT, load_into, read_weights_file, strip_prefix
 
 log = logging.getLogger(__name__)
 

@@ -6,7 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from prism.core.cameras import PinholeRadTan, paper_target_pinhole
+from prism.core.cameras import PinholeRadTan
+from prism.datasets.hyperkvasir import paper_target_pinhole
 from prism.core.errors import InputError
 from prism.core.frames import Crop, center_square_crop, field_crop, fit_camera, plan_frames
 

@@ -91,7 +91,8 @@ def test_real_calibration_file_is_the_official_camera(shared_data):
     path = shared_data / "c3vd" / "calibration" / "cfhq190l_omnidirectional_values.txt"
     if not path.is_file():
         pytest.skip("real C3VD calibration absent")
-    from prism.core.cameras import C3VD_CAMERA, load_c3vd_calibration
+    from prism.core.cameras import load_c3vd_calibration
+    from prism.datasets.c3vd import C3VD_CAMERA
 
     camera = load_c3vd_calibration(path)
     for key in ("width", "height", "cx", "cy", "c", "d", "e"):

@@ -10,7 +10,8 @@ from scipy import ndimage
 from prism.datasets.synthetic import RenderOptions, make_path, render_frame
 from prism.datasets.synthetic.fast import render_frame_fast, render_sequence_fast
 from prism.datasets.synthetic.render import frame_seed
-from prism.core.cameras import C3VD_CAMERA, PinholeRadTan
+from prism.core.cameras import PinholeRadTan
+from prism.datasets.c3vd import C3VD_CAMERA
 from prism.core.errors import InputError
 from tests.datasets.test_synthetic_render import CAMERAS, FIELDS_OF_FRAME, path, scene  # noqa: F401 (fixtures)
 

@@ -15,7 +15,8 @@ from prism.datasets.synthetic import (
     render_sequence,
     trace_rays,
 )
-from prism.core.cameras import C3VD_CAMERA, KannalaBrandt, PinholeRadTan
+from prism.core.cameras import KannalaBrandt, PinholeRadTan
+from prism.datasets.c3vd import C3VD_CAMERA
 from prism.core.errors import InputError
 
 W, H = 96, 80

@@ -34,7 +34,8 @@ from prism.datasets.synthetic.writers import (
 from prism.datasets.synthetic.writers import c3vd, endomapper, hyperkvasir, segcol
 from prism.datasets.synthetic.writers.overlays import SCOPEGUIDE_RGB, draw_overlay
 from prism.datasets.synthetic.writers.polylines import draw_polylines, mask_to_polylines
-from prism.core.cameras import KannalaBrandt, hyperkvasir_default_camera, load_endomapper_xml
+from prism.core.cameras import KannalaBrandt, load_endomapper_xml
+from prism.datasets.hyperkvasir import hyperkvasir_default_camera
 from prism.core.errors import InputError, PrismError, ShapeError
 
 SMALL = (96, 80)

@@ -7,15 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from prism.manifests.splits import (
-    c3vd_sequence_name,
-    c3vd_split,
-    canonical_split,
-    hyperkvasir_video_id,
-    normalise_split,
-    paper_video_ids,
-    paper_video_order,
-)
+from prism.datasets.c3vd import sequence_in as c3vd_sequence_name, paper_split as c3vd_split
+from prism.datasets.hyperkvasir import video_id as hyperkvasir_video_id, paper_video_ids, paper_video_order
+from prism.manifests.splits import canonical_split, normalise_split
 from prism.core.errors import InputError
 
 

@@ -14,7 +14,8 @@ import pytest
 from typer.testing import CliRunner
 
 import prism.cli.data  # noqa: F401  (registers the commands)
-from prism.core.cameras import load_endomapper_xml, paper_target_pinhole, save_camera_yaml
+from prism.core.cameras import load_endomapper_xml, save_camera_yaml
+from prism.datasets.hyperkvasir import paper_target_pinhole
 from prism.cli.app import app
 from prism.pipeline.provenance import content_hash
 from prism.pipeline.store import Store

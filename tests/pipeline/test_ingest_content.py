@@ -27,7 +27,7 @@ import pytest
 import zarr
 
 from prism.datasets.registry import enumerate_dataset
-from prism.core.cameras import paper_target_pinhole
+from prism.datasets.hyperkvasir import paper_target_pinhole
 from prism.core.frames import center_square_crop, plan_frames
 from prism.pipeline.ingest import INGEST_FORMAT, IngestOptions, run_ingest
 from prism.pipeline.store import Store

@@ -16,7 +16,8 @@ import prism.cli.data  # noqa: F401  (registers the commands)
 from prism.datasets.hyperkvasir import default_camera
 from prism.datasets.synthetic.writers.video import VideoWriter
 from prism.datasets.c3vd import read_poses
-from prism.core.cameras import PinholeRadTan, load_c3vd_calibration, paper_target_pinhole, save_camera_yaml
+from prism.core.cameras import PinholeRadTan, load_c3vd_calibration, save_camera_yaml
+from prism.datasets.hyperkvasir import paper_target_pinhole
 from prism.cli.app import app
 from prism.core.decode import probe_video
 from prism.core.frames import center_square_crop, plan_frames

@@ -18,7 +18,8 @@ from typer.testing import CliRunner
 
 import prism.cli.data  # noqa: F401  (registers the commands)
 from prism.datasets.synthetic.writers.video import VideoWriter
-from prism.core.cameras import PinholeRadTan, paper_target_pinhole, save_camera_yaml
+from prism.core.cameras import PinholeRadTan, save_camera_yaml
+from prism.datasets.hyperkvasir import paper_target_pinhole
 from prism.cli.app import app
 from prism.core.frames import center_square_crop, plan_frames
 from prism.pipeline.ingest import IngestOptions, default_target, target_camera

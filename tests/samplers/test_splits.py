@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from prism.manifests.splits import paper_video_order
+from prism.datasets.hyperkvasir import paper_video_order
 from prism.core.errors import InputError
 from prism.samplers.clips import ClipInfo
 from prism.samplers.splits import (

@@ -45,7 +45,8 @@ from prism.datasets.synthetic.writers.common import (
     write_frames,
     write_image,
 )
-from prism.core.cameras import C3VD_CAMERA, Omnidirectional
+from prism.core.cameras import Omnidirectional
+from prism.datasets.c3vd import C3VD_CAMERA
 from prism.core.errors import InputError
 
 logger = logging.getLogger(__name__)

@@ -13,18 +13,18 @@ import numpy as np
 import pytest
 
 from prism.core.cameras import (
-    C3VD_CAMERA,
     KannalaBrandt,
     Omnidirectional,
     PinholeRadTan,
     camera_from_dict,
-    hyperkvasir_default_camera,
     load_c3vd_calibration,
     load_camera_yaml,
     load_endomapper_xml,
     load_opencv_fisheye_yaml,
     save_camera_yaml,
 )
+from prism.datasets.c3vd import C3VD_CAMERA
+from prism.datasets.hyperkvasir import hyperkvasir_default_camera
 from prism.core.errors import InputError
 
 

@@ -14,7 +14,8 @@ import cv2
 import numpy as np
 import pytest
 
-from prism.core.cameras import C3VD_CAMERA, Omnidirectional, camera_from_dict, load_c3vd_calibration
+from prism.core.cameras import Omnidirectional, camera_from_dict, load_c3vd_calibration
+from prism.datasets.c3vd import C3VD_CAMERA
 from prism.core.errors import InputError
 
 CAM = C3VD_CAMERA

@@ -9,7 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from prism.core.cameras import PinholeRadTan, hyperkvasir_default_camera, pinhole_from_K, scaled_K
+from prism.core.cameras import PinholeRadTan, pinhole_from_K, scaled_K
+from prism.datasets.hyperkvasir import hyperkvasir_default_camera
 from prism.core.errors import InputError, ShapeError
 
 # A lens with every OpenCV term non-zero; k1 < 0 with small k2, k3 makes the radial map fold
@@ -144,20 +145,6 @@ def test_scale_by_a_factor_that_is_not_a_whole_pixel_count_is_rejected():
         FULL.scaled(0.33, 0.33)
     with pytest.raises(InputError, match="crop"):
         FULL.cropped(600, 0, 100, 100)
-
-
-def test_hyperkvasir_default_camera_has_the_papers_constants_and_scales_with_side():
-    cam = hyperkvasir_default_camera(288)
-    assert (cam.width, cam.fx, cam.fy, cam.cx, cam.cy, cam.k1, cam.k2) == (
-        288, 213.95, 213.84, 142.21, 146.06, -0.42234, 0.10654)
-    big = hyperkvasir_default_camera(576)
-    assert big.width == big.height == 576
-    assert big.fx == pytest.approx(2 * 213.95)
-    assert big.cx == pytest.approx((142.21 + 0.5) * 2 - 0.5)
-    back = big.scaled(0.5, 0.5)
-    for name in ("fx", "fy", "cx", "cy"):
-        assert getattr(back, name) == pytest.approx(getattr(cam, name), abs=1e-12)
-    assert big.k1 == cam.k1 and big.k2 == cam.k2
 
 
 def test_bad_parameters_and_shapes_are_rejected():

@@ -6,17 +6,16 @@ import numpy as np
 import pytest
 
 from prism.core.cameras import (
-    C3VD_CAMERA,
     INVALID_COORDINATE,
     KannalaBrandt,
     PinholeRadTan,
     build_remap,
     convert_maps_fixed_point,
-    hyperkvasir_default_camera,
-    paper_target_pinhole,
     remap_image,
-    target_pinhole,
+    source_pinhole,
 )
+from prism.datasets.c3vd import C3VD_CAMERA
+from prism.datasets.hyperkvasir import hyperkvasir_default_camera, paper_target_pinhole
 from prism.core.errors import InputError
 
 ENDO03 = KannalaBrandt(1440, 1080, 726.7941, 727.7907, 742.7416, 542.1428,
@@ -36,7 +35,7 @@ def _bilinear(grid: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
 SOURCES = {
     "hyperkvasir-radtan": (hyperkvasir_default_camera(288), paper_target_pinhole(288)),
     "c3vd-omnidirectional": (C3VD_CAMERA, paper_target_pinhole(288)),
-    "endomapper-kannala-brandt": (ENDO03, target_pinhole(ENDO03, 360, 270, "source")),
+    "endomapper-kannala-brandt": (ENDO03, source_pinhole(ENDO03, 360, 270)),
 }
 
 
@@ -110,31 +109,10 @@ def test_pixels_outside_the_source_field_are_marked_invalid_and_come_out_black()
     assert out[0, 0] == 0 and out[50, 50] == 200
 
 
-def test_paper_target_is_the_authors_K_at_288_and_scales_with_size():
-    cam = paper_target_pinhole(288)
-    assert cam.is_distortion_free and (cam.width, cam.height) == (288, 288)
-    np.testing.assert_allclose([cam.fx, cam.fy, cam.cx, cam.cy], [184.99, 184.36, 138.94, 152.59], atol=0.01)
-    big = paper_target_pinhole(576)
-    # a normalised K times the size: doubling the size doubles fx, fy, cx and cy
-    np.testing.assert_allclose(big.K, np.diag([2.0, 2.0, 1.0]) @ cam.K, rtol=1e-12)
-    rect = paper_target_pinhole(320, 256)
-    assert (rect.width, rect.height) == (320, 256) and rect.fy == pytest.approx(0.64013 * 256)
-
-
-def test_source_target_keeps_the_source_focal_length_rescaled():
-    t = target_pinhole(ENDO03, 720, 540, "source")
+def test_source_pinhole_keeps_the_source_focal_length_rescaled():
+    t = source_pinhole(ENDO03, 720, 540)
     half = ENDO03.scaled(0.5, 0.5)
     np.testing.assert_allclose([t.fx, t.fy, t.cx, t.cy], [half.fx, half.fy, half.cx, half.cy], rtol=1e-12)
-    with pytest.raises(InputError, match="choice"):
-        target_pinhole(ENDO03, 100, 100, "widest")
-
-
-def test_default_target_is_the_paper_pinhole_at_288():
-    source = hyperkvasir_default_camera(288)
-    default = build_remap(source)
-    explicit = build_remap(source, paper_target_pinhole(288))
-    np.testing.assert_array_equal(default[0], explicit[0])
-    np.testing.assert_array_equal(default[1], explicit[1])
 
 
 def test_a_distorted_target_is_rejected():
