@@ -2,6 +2,11 @@
 
 Every model's parameter names match the released weights it can start from, and every
 loader returns a :class:`LoadReport` accounting for each key (see :mod:`.weights`).
+
+Below the maps stage (prism.pipeline.maps.learned runs EdgeNet and LumNet) and the trainer.
+
+Layer 2 of 7, beside prism.datasets (neither imports the other): imports prism.core only. The
+order is written in prism.core's docstring and kept by pyproject.toml's import contracts.
 """
 
 from prism.models.depth_decoder import DepthDecoder

@@ -4,4 +4,7 @@
 schemes), `intervals` (one, per-dataset or motion-chosen intervals), `triplets` (the samples
 of one clip), `motion` and `motion_plot` (inter-frame motion statistics), `build` (the whole
 `prism-data sample` as one call).
+
+Layer 5 of 7: imports prism.manifests, .pipeline, .datasets, .models and .core only. The order
+is written in prism.core's docstring and kept by pyproject.toml's import contracts.
 """
