@@ -36,12 +36,12 @@ import cv2
 import numpy as np
 
 from prism.core.errors import InputError, PrismError
+from prism.datasets.c3vd import encode_depth
 from prism.pipeline.store import DEFAULT_SHARD_FRAMES, Clip, Store
 
 log = logging.getLogger(__name__)
 
 FORMATS = ("hdf5", "png")
-DEPTH_PNG_RANGE_MM = 100.0
 
 
 def _blocks(n: int, step: int = DEFAULT_SHARD_FRAMES) -> Iterable[slice]:
@@ -141,8 +141,7 @@ def _as_png(name: str, frame: np.ndarray) -> np.ndarray:
     if name == "rgb":
         return cv2.cvtColor(frame, cv2.COLOR_RGB2BGR)
     if name == "depth":
-        code = np.rint(np.asarray(frame, np.float64) * (65535.0 / DEPTH_PNG_RANGE_MM))
-        return np.clip(code, 0, 65535).astype(np.uint16)
+        return encode_depth(frame)
     data = np.asarray(frame)
     if data.dtype == np.uint8 and data.max(initial=0) <= 1 and name in ("edge_label", "occlusion"):
         return data * np.uint8(255)

@@ -86,15 +86,30 @@ class ModelConfig:
 
 
 @dataclass(frozen=True)
-class LossConfig:
-    """Loss weights (see prism.train.losses).
+class LossWeights:
+    """Weights of the self-supervised objective (prism.train.losses): the first four keys of the
+    config's `loss` section, written once here.
 
     Attributes:
-        ssim_alpha: SSIM share of the photometric error.
-        smoothness: lambda_smooth; 1e-3 as Monodepth2 and the reference code (the paper's text
-            says 0.1).
-        edge: lambda_edge.
+        ssim_alpha: SSIM share of the photometric error (0.85).
+        smoothness: lambda_smooth. Default 1e-3, the value Monodepth2 and the PRISM reference
+            code train with (the paper's text says 0.1; SHADeS uses 0.01).
+        edge: lambda_edge of L_stage3 = L_stage2 + lambda_edge L_edge (1 in the paper).
         edge_error_scale: the reference's 0.5 on the edge photometric error.
+    """
+
+    ssim_alpha: float = 0.85
+    smoothness: float = 1e-3
+    edge: float = 1.0
+    edge_error_scale: float = 0.5
+
+
+@dataclass(frozen=True)
+class LossConfig(LossWeights):
+    """The `loss` section: the weights (`LossWeights`: ssim_alpha, smoothness, edge,
+    edge_error_scale) and which losses run.
+
+    Attributes:
         edge_loss: "stage3" (in stage 3 only: PoseNet refined, DepthNet frozen; the paper's
             proposal and the default; stage 2 is unchanged by it), "joint" (both networks
             trained with the edge loss in stage 2) or "none" (stage 2 runs only: stage 3 is the
@@ -103,13 +118,14 @@ class LossConfig:
         automask: Monodepth2's identity automasking.
     """
 
-    ssim_alpha: float = 0.85
-    smoothness: float = 1e-3
-    edge: float = 1.0
-    edge_error_scale: float = 0.5
     edge_loss: str = "stage3"
     supervised_weight: float = 0.0
     automask: bool = True
+
+    @property
+    def weights(self) -> LossWeights:
+        """The weights alone, what the loss functions take."""
+        return LossWeights(**{f.name: getattr(self, f.name) for f in fields(LossWeights)})
 
 
 @dataclass(frozen=True)

@@ -182,11 +182,11 @@ def load_depth(path: Path, fmt: DepthFormat, png_scale: float | None = None) -> 
         fmt: "c3vd", "npy" or "png16".
         png_scale: millimetres per unit, required for "png16".
     """
-    from prism.train.metrics import decode_c3vd_depth
+    from prism.datasets.c3vd import decode_depth  # here: the adapter loads OpenCV and PyAV
 
     path = Path(path)
     if fmt == "c3vd":
-        return decode_c3vd_depth(_read_uint16_image(path))
+        return decode_depth(_read_uint16_image(path), path, dtype=np.float64)
     if fmt == "png16":
         if png_scale is None:
             raise InputError(

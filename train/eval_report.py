@@ -26,7 +26,8 @@ import numpy as np
 
 from prism.core.errors import InputError
 from prism.pipeline.atomic import write_atomic
-from prism.train import metrics, plots, tables, trajectory_io
+from prism.train import plots, tables, trajectory_io
+from prism.train import trajectory_metrics as metrics
 from prism.train.evaluate import ClipEvaluation, ClipSpec, EvalResult, FrameBatch
 
 __all__ = ["DEFAULT_STRIPS", "RESULT_FILES", "json_safe", "safe_name", "strip_frames", "RunWriter", "run_markdown",

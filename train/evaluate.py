@@ -6,7 +6,7 @@ the store's ground truth. For each clip:
 
 1. frames are read from the store in batches (RGB plus the maps the predictor asks for);
    consecutive batches overlap by one frame so that every consecutive pair is seen once;
-2. depth: the predictor's depth of every frame (any unit), scored by `prism.train.metrics`
+2. depth: the predictor's depth of every frame (any unit), scored by `prism.train.depth_metrics`
    within the clip's valid mask where the ground truth is > 0, median-scaled by default and
    capped to the dataset's range (C3VD: 100 mm);
 3. pose: the relative pose T_{i -> i+1} of every consecutive pair, chained from the
@@ -28,7 +28,7 @@ from typing import Any, Callable, Iterator, Mapping, Protocol, Sequence
 import numpy as np
 
 from prism.core.errors import InputError, PrismError
-from prism.train import metrics
+from prism.train import depth_metrics, trajectory_metrics
 
 __all__ = [
     "RUN_SCHEMA",
@@ -138,21 +138,21 @@ class EvalOptions:
 
     Attributes:
         depth: range and scaling of the depth metrics (C3VD: max 100 mm, median scaling).
-        protocol: pose protocol, "prism", "simcol" or "sfmlearner" (see prism.train.metrics).
+        protocol: pose protocol, "prism", "simcol" or "sfmlearner" (see prism.train.trajectory_metrics).
         align: alignment for protocol prism (None: sim3, as evo --align --correct_scale).
         delta: RPE frame distance (None: 1).
         batch_size: frames per predictor call.
     """
 
-    depth: metrics.DepthOptions = field(default_factory=lambda: metrics.DepthOptions(metrics.C3VD_MAX_DEPTH_MM))
+    depth: depth_metrics.DepthOptions = field(default_factory=lambda: depth_metrics.DepthOptions(depth_metrics.C3VD_MAX_DEPTH_MM))
     protocol: str = "prism"
     align: str | None = None
     delta: int | None = None
     batch_size: int = 16
 
     def __post_init__(self):
-        if self.protocol not in metrics.PROTOCOLS:
-            raise InputError("--protocol", f"expected one of {', '.join(metrics.PROTOCOLS)}, got {self.protocol!r}")
+        if self.protocol not in trajectory_metrics.PROTOCOLS:
+            raise InputError("--protocol", f"expected one of {', '.join(trajectory_metrics.PROTOCOLS)}, got {self.protocol!r}")
         if isinstance(self.batch_size, bool) or not isinstance(self.batch_size, int) or self.batch_size < 1:
             raise InputError("--batch-size", f"expected a whole number >= 1, got {self.batch_size!r}")
 
@@ -179,14 +179,14 @@ class ClipEvaluation:
         est_poses: (N, 4, 4) chained camera-to-world estimate, starting at the ground-truth
             first pose (identity without ground truth).
         gt_poses: (N, 4, 4) ground-truth camera-to-world poses (mm), or None.
-        pose: trajectory metrics (see prism.train.metrics.trajectory_metrics), or None.
+        pose: trajectory metrics (see prism.train.trajectory_metrics.trajectory_metrics), or None.
         notes: why something was not evaluated.
     """
 
     clip_id: str
     frames: np.ndarray
     fps: float | None
-    depth_frames: list[metrics.DepthFrameResult]
+    depth_frames: list[depth_metrics.DepthFrameResult]
     relative: np.ndarray
     est_poses: np.ndarray
     gt_poses: np.ndarray | None
@@ -212,7 +212,7 @@ class EvalResult:
         frames = [r for c in self.clips for r in c.depth_frames]
         if not any(r.n_valid > 0 for r in frames):
             return None
-        return metrics.aggregate_depth(frames, self.options.depth)
+        return depth_metrics.aggregate_depth(frames, self.options.depth)
 
     def pose_summary(self) -> dict | None:
         """Per-clip pose statistics averaged over clips (see `pose_over_clips`)."""
@@ -260,7 +260,7 @@ class EvalResult:
 
 
 def pose_over_clips(results: Sequence[Mapping]) -> dict | None:
-    """Trajectory metrics of several clips (`metrics.trajectory_metrics` results, one protocol)
+    """Trajectory metrics of several clips (`trajectory_metrics.trajectory_metrics` results, one protocol)
     averaged over clips, every clip weighing the same (a trajectory is defined within a clip);
     None without any."""
     if not results:
@@ -468,14 +468,14 @@ def evaluate_clip(
     frames = np.asarray(spec.frames, dtype=np.int64)
     n = len(frames)
     has_depth = clip.has("depth")
-    depth_frames: list[metrics.DepthFrameResult] = []
+    depth_frames: list[depth_metrics.DepthFrameResult] = []
     relative = []
     for step in predict_batches(clip, spec, predictor, options.batch_size):
         own = step.batch
         gt_depth, results = None, []
         if has_depth:
             gt_depth = read_frames(clip, "depth", own.frames).astype(np.float64)
-            results = metrics.depth_metrics(gt_depth, step.depth, options.depth, mask=own.valid, clip=spec.clip_id,
+            results = depth_metrics.depth_metrics(gt_depth, step.depth, options.depth, mask=own.valid, clip=spec.clip_id,
                                             frames=[int(f) for f in own.frames])
             depth_frames.extend(results)
         relative.append(step.relative)
@@ -495,9 +495,9 @@ def evaluate_clip(
         notes.append("no ground-truth pose: trajectory not evaluated")
     else:
         try:
-            pose = metrics.trajectory_metrics(gt_poses, est, protocol=options.protocol, align=options.align,
+            pose = trajectory_metrics.trajectory_metrics(gt_poses, est, protocol=options.protocol, align=options.align,
                                               delta=options.delta)
-        except metrics.AlignmentError as exc:
+        except trajectory_metrics.AlignmentError as exc:
             notes.append(f"trajectory not evaluated: {exc}")
         except InputError as exc:
             if n < 2 or "expected at least" in exc.problem:

@@ -36,7 +36,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from prism.core.errors import InputError
-from prism.train import metrics
+from prism.train import depth_metrics
 from prism.train.evaluate import PAPER_COLUMNS, RUN_SCHEMA, EvalOptions, pose_over_clips, table_row
 
 __all__ = ["EXTERNAL_KIND", "KINDS", "is_external", "method_name", "default_clip", "pose_options", "PendingResult",
@@ -202,10 +202,10 @@ def prepare(out: Path, name: str | None, default_name: str, kind: str, clip: str
     return PendingResult(out, name or (method_name(doc) if doc else None) or default_name, kind, clip, options, doc)
 
 
-def _frame(d: Mapping[str, Any]) -> metrics.DepthFrameResult:
+def _frame(d: Mapping[str, Any]) -> depth_metrics.DepthFrameResult:
     """A per-frame depth result back from its metrics.json entry (null as NaN)."""
     number = lambda v: math.nan if v is None else float(v)  # noqa: E731
-    return metrics.DepthFrameResult({k: number(d.get(k)) for k in metrics.DEPTH_METRICS}, number(d.get("scale")),
+    return depth_metrics.DepthFrameResult({k: number(d.get(k)) for k in depth_metrics.DEPTH_METRICS}, number(d.get("scale")),
                                     int(d["n_valid"]), str(d.get("clip", "")), d.get("frame"))
 
 
@@ -214,7 +214,7 @@ def _document(name: str, options: dict, clips: dict, inputs: dict) -> dict:
     frames = [_frame(f) for c in clips.values() if c.get("depth") is not None for f in c.get("depth_frames", [])]
     depth = None
     if frames:
-        depth = metrics.aggregate_depth(frames, metrics.DepthOptions(**options["depth"]))["overall"]
+        depth = depth_metrics.aggregate_depth(frames, depth_metrics.DepthOptions(**options["depth"]))["overall"]
     pose = pose_over_clips([c["pose"] for c in clips.values() if c.get("pose") is not None])
     for clip in clips.values():
         clip["n_frames"] = (len(clip.get("depth_frames", [])) if clip.get("depth") is not None

@@ -66,7 +66,7 @@ from prism.train.board import open_board, preview_disparity
 from prism.train.data import Batch, ManifestDataset, collate
 from prism.core.devices import resolve_device
 from prism.train.flip import flip_batch, flip_draws
-from prism.train.metrics import DepthOptions
+from prism.train.depth_metrics import DepthOptions
 from prism.train.task import DepthPoseTask, EdgeNetTask
 from prism.train.validate import Validation, plan, validate
 

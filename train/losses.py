@@ -22,6 +22,7 @@ import torch.nn.functional as F
 from torch import Tensor
 
 from prism.core.errors import ShapeError
+from prism.train.config import LossWeights  # the weights' one definition, beside LossConfig
 from prism.train.geometry import (
     ALIGN_CORNERS,
     at_least_float32,
@@ -357,24 +358,6 @@ def supervised_l1(pred_depth: Tensor, gt_depth: Tensor, valid: Tensor | None = N
         mask = _as_bool_mask("valid", valid, pred)
         mask = has_gt if mask is None else has_gt & mask
         return _masked_mean((pred - torch.where(has_gt, gt, pred)).abs(), mask)
-
-
-@dataclass(frozen=True)
-class LossWeights:
-    """Weights of the self-supervised objective (the trainer's config supplies them).
-
-    Attributes:
-        ssim_alpha: SSIM share of the photometric error (0.85).
-        smoothness: lambda_smooth. Default 1e-3, the value Monodepth2 and the PRISM reference
-            code train with (the paper's text says 0.1; SHADeS uses 0.01).
-        edge: lambda_edge of L_stage3 = L_stage2 + lambda_edge L_edge (1 in the paper).
-        edge_error_scale: the reference's 0.5 on the edge photometric error.
-    """
-
-    ssim_alpha: float = 0.85
-    smoothness: float = 1e-3
-    edge: float = 1.0
-    edge_error_scale: float = 0.5
 
 
 @dataclass(frozen=True)

@@ -21,7 +21,7 @@ from prism.train.augment import colour_jitter
 from prism.train.config import TrainConfig
 from prism.train.data import Batch
 from prism.train.geometry import pose_vec_to_matrix
-from prism.train.losses import EdgeMaps, LossWeights, multiscale_view_synthesis_loss, supervised_l1
+from prism.train.losses import EdgeMaps, multiscale_view_synthesis_loss, supervised_l1
 from prism.models.depth_net import DepthNet
 from prism.models.dexined import EdgeNet
 from prism.models.pose_net import PoseNet
@@ -51,10 +51,7 @@ class DepthPoseTask(nn.Module):
         m = config.model
         self.depth = DepthNet(m.num_layers, extra_channels=len(m.depth_maps))
         self.pose = PoseNet(m.num_layers, extra_channels_per_image=len(m.pose_maps))
-        self.weights = LossWeights(
-            ssim_alpha=config.loss.ssim_alpha, smoothness=config.loss.smoothness,
-            edge=config.loss.edge, edge_error_scale=config.loss.edge_error_scale,
-        )
+        self.weights = config.loss.weights
         self.set_stage(stage)
 
     @property

@@ -4,7 +4,7 @@ Two measures, computed over every sample of the validation manifest:
 
 * `val_loss`: the task's own training loss (no augmentation, no automask noise), for triplet
   manifests (and EdgeNet's frames);
-* `val_abs_rel`: the depth protocol of prism.train.metrics (per frame: valid ground truth, median
+* `val_abs_rel`: the depth protocol of prism.train.depth_metrics (per frame: valid ground truth, median
   scaling, predictions capped to [min, max] depth, abs_rel; frames averaged with equal weight),
   when every clip of the validation manifest has depth ground truth.
 
@@ -26,7 +26,7 @@ from prism.core.errors import InputError
 from prism.pipeline.store import Store
 from prism.train.data import Batch
 from prism.train.geometry import disp_to_depth
-from prism.train.metrics import DepthOptions, aggregate_depth, depth_metrics
+from prism.train.depth_metrics import DepthOptions, aggregate_depth, depth_metrics
 
 log = logging.getLogger(__name__)
 

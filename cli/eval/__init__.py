@@ -19,7 +19,7 @@
 `compare` reads (prism.train.external: DIR/metrics.json, one method per folder, one clip per call).
 
 Commands stay thin: read the files (prism.train.trajectory_io, prism.train.depth_io), call
-the library (prism.train.metrics, .evaluate, .predict, .compare), print a table or JSON. Bad
+the library (prism.train.depth_metrics, .trajectory_metrics, .evaluate, .predict, .compare), print a table or JSON. Bad
 input is one `error:` line and exit code 2.
 """
 
@@ -37,7 +37,7 @@ import typer
 from prism.cli.app import make_app
 from prism.cli.options import finite
 from prism.core.errors import InputError, plural
-from prism.train import depth_io, metrics, trajectory_io
+from prism.train import depth_io, depth_metrics, trajectory_io, trajectory_metrics
 
 app = make_app(
     "prism-eval",
@@ -224,7 +224,7 @@ def traj(
     pending = _prepare_out(out, name, clip, est.stem, "pose", gt,
                            pose_options(protocol.value, _value(align), delta) if out is not None else {})
     ref, traj_est, info = load_trajectory_pair(gt, est, _value(fmt), max_diff)
-    result = metrics.trajectory_metrics(
+    result = trajectory_metrics.trajectory_metrics(
         ref.poses, traj_est.poses, protocol=protocol.value, align=_value(align), delta=delta
     )
     result = {**result, "files": info}
@@ -273,7 +273,7 @@ def parse_scaling(text: str) -> str | float:
 def evaluate_depth_folders(
     gt_dir: Path,
     pred_dir: Path,
-    options: metrics.DepthOptions,
+    options: depth_metrics.DepthOptions,
     gt_format: str = "c3vd",
     pred_format: str | None = None,
     png_scale: float | None = None,
@@ -306,11 +306,11 @@ def evaluate_depth_folders(
             resized["n_frames"] += 1
         try:
             frames.append(
-                metrics.depth_frame_metrics(gt, pred, options, clip=clip, frame=pair.frame)
+                depth_metrics.depth_frame_metrics(gt, pred, options, clip=clip, frame=pair.frame)
             )
         except InputError as exc:  # name the file rather than the frame number
             raise InputError(pair.pred, exc.problem) from None
-    result = metrics.aggregate_depth(frames, options)
+    result = depth_metrics.aggregate_depth(frames, options)
     result["files"] = {
         "gt": str(gt_dir),
         "pred": str(pred_dir),
@@ -330,7 +330,7 @@ def _depth_table(result: dict) -> str:
     lines = [
         f"depth: scaling {opts['scaling']}, range [{opts['min_depth']:g}, {opts['max_depth']:g}]"
     ]
-    names = metrics.DEPTH_METRICS
+    names = depth_metrics.DEPTH_METRICS
     lines.append(f"{'clip':<16}{'frames':>7}" + "".join(f"{n:>10}" for n in names))
     rows = list(result["per_clip"].items())
     if len(rows) > 1:
@@ -353,7 +353,7 @@ def _depth_table(result: dict) -> str:
     return "\n".join(lines)
 
 
-def _sidecar_png_scale(folder, given: float | None, options: metrics.DepthOptions) -> tuple[float | None, str]:
+def _sidecar_png_scale(folder, given: float | None, options: depth_metrics.DepthOptions) -> tuple[float | None, str]:
     """The PNG scale to read `folder` with (predict.json's, or the given one) and the note that
     says where it came from ("" without predict.json); printed once the scores stand.
 
@@ -402,7 +402,7 @@ def depth(
         100.0, "--max-depth", callback=finite, help="Valid depth range upper end, mm (C3VD: 100)."
     ),
     min_depth: float = typer.Option(
-        metrics.DEFAULT_MIN_DEPTH, "--min-depth", callback=finite, help="Valid depth range lower end, mm."
+        depth_metrics.DEFAULT_MIN_DEPTH, "--min-depth", callback=finite, help="Valid depth range lower end, mm."
     ),
     scaling: str = typer.Option(
         "median", "--scaling", help="median (per frame), none, or a fixed factor."
@@ -440,7 +440,7 @@ def depth(
     image), is refused: evaluate those with `prism-eval run` on a store ingested with the
     ground truth, which holds depth on the stored frames.
     """
-    options = metrics.DepthOptions(
+    options = depth_metrics.DepthOptions(
         max_depth=max_depth, min_depth=min_depth, scaling=parse_scaling(scaling)
     )
     folder = depth_io.open_prediction_folder(pred)
@@ -518,9 +518,9 @@ def run(
     ),
     delta: Optional[int] = typer.Option(None, "--delta", help="RPE distance in frames (default 1)."),
     max_depth: float = typer.Option(
-        metrics.C3VD_MAX_DEPTH_MM, "--max-depth", callback=finite, help="Depth range upper end, mm (C3VD: 100)."
+        depth_metrics.C3VD_MAX_DEPTH_MM, "--max-depth", callback=finite, help="Depth range upper end, mm (C3VD: 100)."
     ),
-    min_depth: float = typer.Option(metrics.DEFAULT_MIN_DEPTH, "--min-depth", callback=finite,
+    min_depth: float = typer.Option(depth_metrics.DEFAULT_MIN_DEPTH, "--min-depth", callback=finite,
                                    help="Depth range lower end, mm."),
     scaling: str = typer.Option("median", "--scaling", help="median (per frame), none, or a fixed factor."),
     batch_size: int = typer.Option(16, "--batch-size", help="Frames per network call."),
@@ -549,7 +549,7 @@ def run(
     from prism.train.predictor import CheckpointPredictor
 
     options = EvalOptions(
-        depth=metrics.DepthOptions(max_depth=max_depth, min_depth=min_depth, scaling=parse_scaling(scaling)),
+        depth=depth_metrics.DepthOptions(max_depth=max_depth, min_depth=min_depth, scaling=parse_scaling(scaling)),
         protocol=protocol.value,
         align=_value(align),
         delta=delta,

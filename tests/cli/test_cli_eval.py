@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from prism.train import metrics as m
+from prism.datasets.c3vd import decode_depth
+from prism.train import depth_metrics, trajectory_metrics
 from prism.train import trajectory_io as tio
 from prism.cli.eval import app
 from tests.conftest import shared_data_dir
@@ -51,7 +52,7 @@ def test_traj_on_tum_files_prints_the_library_result(tmp_path):
     result = invoke("traj", "--gt", tmp_path / "gt.txt", "--est", tmp_path / "est.txt", "--json")
     assert result.exit_code == 0, result.output
     data = json.loads(result.stdout)
-    expected = m.trajectory_metrics(gt, est)
+    expected = trajectory_metrics.trajectory_metrics(gt, est)
     assert data["protocol"] == "prism" and data["alignment"] == "sim3"
     assert data["files"]["format"] == "tum" and data["files"]["n_matched"] == len(gt)
     for key in ("ate", "rte", "rot"):
@@ -83,7 +84,7 @@ def test_traj_detects_kitti_and_applies_the_chosen_alignment(tmp_path):
     )
     assert result.exit_code == 0, result.output
     data = json.loads(result.stdout)
-    expected = m.trajectory_metrics(gt, est, align="se3", delta=2)
+    expected = trajectory_metrics.trajectory_metrics(gt, est, align="se3", delta=2)
     assert data["files"]["format"] == "kitti" and data["delta_frames"] == 2
     assert data["ate"]["median"] == pytest.approx(expected["ate"]["median"], rel=1e-9)
     assert data["rte"]["n"] == expected["rte"]["n"]
@@ -106,7 +107,7 @@ def test_traj_sfmlearner_protocol_reports_snippet_ate(tmp_path):
     assert result.exit_code == 0, result.output
     data = json.loads(result.stdout)
     assert data["protocol"] == "sfmlearner" and "rte" not in data
-    assert data["ate"]["mean"] == pytest.approx(m.sfmlearner_ate(gt, est)["ate"]["mean"], rel=1e-9)
+    assert data["ate"]["mean"] == pytest.approx(trajectory_metrics.sfmlearner_ate(gt, est)["ate"]["mean"], rel=1e-9)
 
 
 def test_traj_kitti_files_of_different_lengths_fail_clearly(tmp_path):
@@ -186,7 +187,7 @@ def write_c3vd_clip(folder: Path, n=3, shape=(12, 16), seed=0):
         raw[1, :2] = 65535
         assert cv2.imwrite(str(folder / f"{i:04d}_depth.tiff"), raw)
         (folder / f"{i:04d}_color.png").write_bytes(b"not read")
-        depths.append(m.decode_c3vd_depth(raw))
+        depths.append(decode_depth(raw, dtype=np.float64))
     return depths
 
 
@@ -200,13 +201,13 @@ def test_depth_pairs_c3vd_tiffs_with_npy_predictions(tmp_path):
     result = invoke("depth", "--gt", tmp_path / "cecum_t1_a", "--pred", tmp_path / "pred", "--json")
     assert result.exit_code == 0, result.output
     data = json.loads(result.stdout)
-    options = m.DepthOptions(max_depth=100.0)
+    options = depth_metrics.DepthOptions(max_depth=100.0)
     frames = [
-        m.depth_frame_metrics(d, p.astype(np.float32), options, clip="x")
+        depth_metrics.depth_frame_metrics(d, p.astype(np.float32), options, clip="x")
         for d, p in zip(depths, preds)
     ]
-    expected = m.aggregate_depth(frames, options)["overall"]
-    for key in m.DEPTH_METRICS:
+    expected = depth_metrics.aggregate_depth(frames, options)["overall"]
+    for key in depth_metrics.DEPTH_METRICS:
         assert data["overall"][key] == pytest.approx(expected[key], rel=1e-9)
     assert data["options"] == {"scaling": "median", "min_depth": 1e-3, "max_depth": 100.0}
     assert list(data["per_clip"]) == ["cecum_t1_a"]
@@ -286,8 +287,8 @@ def test_depth_resizes_a_prediction_of_the_same_aspect_ratio_bilinearly_and_says
     data = json.loads(result.stdout)
     assert data["files"]["resized"] == {"from": [6, 8], "to": [12, 16], "interpolation": "bilinear",
                                         "n_frames": 3}
-    options = m.DepthOptions(max_depth=100.0)
-    expected = m.aggregate_depth([m.depth_frame_metrics(d, cv2.resize(p.astype(np.float64), (16, 12),
+    options = depth_metrics.DepthOptions(max_depth=100.0)
+    expected = depth_metrics.aggregate_depth([depth_metrics.depth_frame_metrics(d, cv2.resize(p.astype(np.float64), (16, 12),
                                                                       interpolation=cv2.INTER_LINEAR), options)
                                   for d, p in zip(depths, small)], options)["overall"]
     assert data["overall"]["abs_rel"] == pytest.approx(expected["abs_rel"], rel=1e-9)
@@ -360,8 +361,8 @@ def test_depth_cuts_the_ground_truth_to_predicts_crop_of_an_undistorted_source(t
     assert "note: 3 predictions of (6, 6) resized to the ground truth's (12, 12) (bilinear" in result.stderr
     data = json.loads(result.stdout)
     assert data["files"]["gt_crop"] == [2, 0, 12, 12] and data["files"]["resized"]["to"] == [12, 12]
-    options = m.DepthOptions(max_depth=100.0)
-    expected = m.aggregate_depth([m.depth_frame_metrics(d[:, 2:14], cv2.resize(p.astype(np.float32).astype(np.float64),
+    options = depth_metrics.DepthOptions(max_depth=100.0)
+    expected = depth_metrics.aggregate_depth([depth_metrics.depth_frame_metrics(d[:, 2:14], cv2.resize(p.astype(np.float32).astype(np.float64),
                                                                                (12, 12)), options)
                                   for d, p in zip(depths, preds)], options)["overall"]
     assert data["overall"]["abs_rel"] == pytest.approx(expected["abs_rel"], rel=1e-9)
@@ -450,7 +451,7 @@ def test_traj_warns_about_repeated_timestamps_and_uses_the_last_pose(tmp_path):
     assert data["files"]["n_matched"] == len(gt) and data["files"]["repeated_timestamps"] == {
         str(tmp_path / "est.txt"): [6]}
     # The rotated pose was left out: the scores are those of the file without it.
-    assert data["rot"]["max"] == pytest.approx(m.trajectory_metrics(gt, est)["rot"]["max"], rel=1e-9)
+    assert data["rot"]["max"] == pytest.approx(trajectory_metrics.trajectory_metrics(gt, est)["rot"]["max"], rel=1e-9)
 
 
 def test_traj_given_a_folder_is_one_error_line(tmp_path):

@@ -2,7 +2,8 @@
 check marks from each run's recorded config, text / Markdown / LaTeX / CSV and the bar chart.
 
 The evaluation folders are written by the real writers: `RunWriter.finish` of an `EvalResult`
-whose depth and pose metrics are computed by prism.train.metrics on synthetic predictions, and
+whose depth and pose metrics are computed by prism.train.depth_metrics and .trajectory_metrics on
+synthetic predictions, and
 `config.save_yaml` of a preset's config (with its record) for the training run folder.
 """
 
@@ -20,7 +21,7 @@ from typer.testing import CliRunner
 
 from prism.core.errors import InputError
 from prism.train import compare as cmp
-from prism.train import metrics
+from prism.train import depth_metrics, trajectory_metrics
 from prism.cli.eval import app
 from prism.train.config import merge, save_yaml
 from prism.train.eval_report import RunWriter
@@ -53,12 +54,12 @@ def write_eval(folder: Path, noise: float, seed: int, predictor: dict) -> Path:
     options = EvalOptions()
     gt_depth = rng.uniform(10.0, 60.0, size=(N_FRAMES, 16, 16))
     pred_depth = gt_depth * np.exp(noise * rng.standard_normal(gt_depth.shape))
-    depth_frames = [metrics.depth_frame_metrics(gt_depth[i], pred_depth[i], options.depth, clip="c", frame=i)
+    depth_frames = [depth_metrics.depth_frame_metrics(gt_depth[i], pred_depth[i], options.depth, clip="c", frame=i)
                     for i in range(N_FRAMES)]
     gt = _trajectory(N_FRAMES)
     est = gt.copy()
     est[:, :3, 3] += noise * 10 * rng.standard_normal((N_FRAMES, 3))
-    pose = metrics.trajectory_metrics(gt, est, protocol=options.protocol)
+    pose = trajectory_metrics.trajectory_metrics(gt, est, protocol=options.protocol)
     clip = ClipEvaluation("c", np.arange(N_FRAMES), 25.0, depth_frames, np.tile(np.eye(4), (N_FRAMES - 1, 1, 1)),
                           est, gt, pose)
     writer = RunWriter(folder, [ClipSpec("c", tuple(range(N_FRAMES)))])

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import pytest
@@ -10,7 +10,7 @@ import yaml
 
 from prism.core.errors import InputError
 from prism.cli.train import build_config
-from prism.train.config import TrainConfig, from_dict, load_yaml, merge, save_yaml
+from prism.train.config import LossConfig, LossWeights, TrainConfig, from_dict, load_yaml, merge, save_yaml
 from prism.train.presets import PRESETS, preset_config
 
 
@@ -97,3 +97,10 @@ def test_missing_or_broken_yaml_names_the_file(tmp_path: Path):
         load_yaml(tmp_path / "nope.yaml")
     with pytest.raises(InputError, match=r"bad\.yaml: not valid YAML"):
         load_yaml(_write(tmp_path / "bad.yaml", "optim: {lr: [1, 2\n"))
+
+
+def test_loss_weights_are_the_loss_sections_first_keys_written_once():
+    assert [f.name for f in fields(LossConfig)][:4] == [f.name for f in fields(LossWeights)]
+    assert LossConfig().weights == LossWeights() and LossWeights().smoothness == 1e-3
+    tuned = LossConfig(smoothness=0.1, edge=2.0, automask=False)
+    assert tuned.weights == LossWeights(smoothness=0.1, edge=2.0) and type(tuned.weights) is LossWeights

@@ -10,7 +10,7 @@ import pytest
 
 from prism.core.errors import InputError
 from prism.pipeline.store import Store
-from prism.train import metrics
+from prism.train import depth_metrics
 from prism.train.evaluate import (
     ClipSpec,
     EvalOptions,
@@ -65,7 +65,7 @@ def test_a_depth_scale_error_vanishes_under_median_scaling_but_not_without(store
     assert median.depth_summary()["overall"]["abs_rel"] == pytest.approx(0.0, abs=1e-9)
     assert median.depth_summary()["overall"]["scale_median"] == pytest.approx(1 / 2.5)
     unscaled = evaluate(store, specs_of(store), scaled,
-                        EvalOptions(depth=metrics.DepthOptions(100.0, scaling="none")))
+                        EvalOptions(depth=depth_metrics.DepthOptions(100.0, scaling="none")))
     # Without scaling every valid prediction is 2.5 x gt, capped to 100 mm: abs_rel from the formula.
     per_frame = []
     for clip_id in store.clip_ids():

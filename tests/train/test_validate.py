@@ -15,7 +15,7 @@ from prism.train.board import Board
 from prism.train.checkpoint import load_checkpoint
 from prism.train.data import Batch
 from prism.train.loop import Trainer
-from prism.train.metrics import DepthOptions
+from prism.train.depth_metrics import DepthOptions
 from prism.train.presets import preset_config
 from prism.train.task import DepthPoseTask
 from prism.train.validate import manifest_has_depth, plan, validate

@@ -31,7 +31,7 @@ from typing import TextIO
 
 import numpy as np
 
-from prism.datasets.c3vd import split_of  # the paper's split (prism.manifests.splits)
+from prism.datasets.c3vd import encode_depth, split_of  # the format's one encoding; the paper's split
 from prism.datasets.synthetic.writers.common import (
     ClipRequest,
     FrameSource,
@@ -62,9 +62,6 @@ SPEC = LayoutSpec(
     summary="<seq>/NNNN_color.png, NNNN_depth.tiff, NNNN_occlusion.png, pose.txt (29.97 fps frames)",
 )
 
-#: Depth range of the uint16 encoding, mm: v = round(depth / DEPTH_RANGE_MM * 65535).
-DEPTH_RANGE_MM = 100.0
-DEPTH_MAX_CODE = 65535
 
 # The 22 real names; the first ones cover the paper's train, test and validation split.
 SEQUENCES = (
@@ -101,20 +98,6 @@ def plan(clips: int, frames: int, size: tuple[int, int], speed: float, seed: int
 def targets(planned: list[C3VDClip]) -> list[str]:
     """Paths (relative to the output root) that `write` creates: one folder per sequence."""
     return [clip.sequence for clip in planned]
-
-
-def encode_depth(depth_mm: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """C3VD's uint16 depth: round(depth / 100 mm * 65535), 0 where invalid, 65535 beyond range.
-
-    Args:
-        depth_mm: (H, W) float z-depth, mm; 0 = no surface.
-        valid: (H, W), nonzero where the depth is a surface inside the field.
-    """
-    depth = np.asarray(depth_mm, dtype=np.float64)
-    code = np.rint(depth * (DEPTH_MAX_CODE / DEPTH_RANGE_MM))
-    code = np.clip(np.nan_to_num(code, nan=0.0, posinf=DEPTH_MAX_CODE), 0, DEPTH_MAX_CODE)
-    code[(np.asarray(valid) == 0) | ~(depth > 0)] = 0
-    return code.astype(np.uint16)
 
 
 def pose_line(pose_c2w: np.ndarray) -> str:

@@ -1,17 +1,7 @@
-"""Depth and pose metrics: the one implementation used by evaluation and by validation.
+"""Trajectory metrics: the one implementation used by evaluation and by validation.
 
-Everything is computed in NumPy float64. Inputs may be NumPy arrays or torch tensors (they
-are detached and copied to the CPU), so the trainer's validation calls these same functions.
-
-Depth (Eigen metrics plus MAE and MedAE), per frame:
-  1. valid pixels: gt finite, gt > 0, min_depth <= gt <= max_depth, and the optional mask;
-  2. scale the prediction: median scaling (ratio = median(gt) / median(pred) over valid
-     pixels), a fixed factor, or none;
-  3. cap the scaled prediction to [min_depth, max_depth];
-  4. abs_rel, sq_rel, rmse, rmse_log, mae, medae, a1/a2/a3 (max(gt/pred, pred/gt) below
-     1.25, 1.25^2, 1.25^3) over the valid pixels.
-Frames are averaged with equal weight (per clip and overall); frames without any valid pixel
-are left out and counted.
+Computed in NumPy float64; inputs may be NumPy arrays or torch tensors (detached and copied to
+the CPU). Depth metrics are in prism.train.depth_metrics.
 
 Pose (trajectories as (N, 4, 4) camera-to-world arrays, same length, index-paired), by protocol:
   - "prism" (default; evo's `evo_ape/evo_rpe --align --correct_scale`): Umeyama alignment of
@@ -32,24 +22,15 @@ std (population, ddof 0), min, max.
 from __future__ import annotations
 
 import logging
-import math
 from dataclasses import dataclass, field
-from typing import Literal, Sequence
+from typing import Literal
 
 import numpy as np
 
 from prism.core.errors import InputError, PrismError, ShapeError
+from prism.train.numeric import as_float64
 
 __all__ = [
-    "DEPTH_METRICS",
-    "C3VD_MAX_DEPTH_MM",
-    "DEFAULT_MIN_DEPTH",
-    "DepthOptions",
-    "DepthFrameResult",
-    "decode_c3vd_depth",
-    "depth_frame_metrics",
-    "depth_metrics",
-    "aggregate_depth",
     "ALIGNMENTS",
     "PROTOCOLS",
     "AlignmentError",
@@ -73,294 +54,9 @@ Protocol = Literal["prism", "simcol", "sfmlearner"]
 ALIGNMENTS: tuple[str, ...] = ("sim3", "se3", "scale", "none")
 PROTOCOLS: tuple[str, ...] = ("prism", "simcol", "sfmlearner")
 
-DEPTH_METRICS: tuple[str, ...] = (
-    "abs_rel",
-    "sq_rel",
-    "rmse",
-    "rmse_log",
-    "mae",
-    "medae",
-    "a1",
-    "a2",
-    "a3",
-)
-#: C3VD depth range: uint16 0..65535 encodes 0..100 mm.
-C3VD_MAX_DEPTH_MM = 100.0
-C3VD_DEPTH_SCALE_MM = C3VD_MAX_DEPTH_MM / 65535.0
-#: Lower cap of predictions (Monodepth2's 1e-3), in the depth unit.
-DEFAULT_MIN_DEPTH = 1e-3
-
 
 class AlignmentError(PrismError):
     """A trajectory alignment or scale fit has no unique solution (degenerate input)."""
-
-
-def _as_float64(x, name: str) -> np.ndarray:
-    """A float64 NumPy copy of an array or a torch tensor (detached, on the CPU)."""
-    if hasattr(x, "detach"):  # torch.Tensor, without importing torch here
-        x = x.detach().cpu().numpy()
-    try:
-        return np.array(x, dtype=np.float64, copy=True)
-    except (TypeError, ValueError):
-        raise InputError(name, f"expected a numeric array, got {type(x).__name__}") from None
-
-
-# ============================================================================================
-# Depth
-# ============================================================================================
-
-
-def decode_c3vd_depth(raw) -> np.ndarray:
-    """C3VD depth PNG/TIFF values to millimetres.
-
-    Args:
-        raw: uint16 array (any shape) as stored in `NNNN_depth.tiff`.
-    Returns:
-        float64 depth in mm, `v * 100 / 65535`; 0 where the value is 0 or 65535 (invalid,
-        as in the official loader), which the metrics mask out.
-    """
-    raw = np.asarray(raw)
-    if raw.dtype != np.uint16:
-        raise InputError("c3vd depth", f"expected uint16 values, got {raw.dtype}")
-    depth = raw.astype(np.float64) * C3VD_DEPTH_SCALE_MM
-    depth[(raw == 0) | (raw == 65535)] = 0.0
-    return depth
-
-
-@dataclass(frozen=True)
-class DepthOptions:
-    """How depth is evaluated.
-
-    Attributes:
-        max_depth: upper end of the valid range, in the depth unit (C3VD: 100 mm). Ground
-            truth above it is ignored and predictions are capped to it.
-        min_depth: lower end (default 1e-3): gt below is ignored, predictions capped to it.
-        scaling: "median" (per-frame ratio median(gt)/median(pred)), "none", or a fixed
-            positive factor applied to every prediction.
-    """
-
-    max_depth: float
-    min_depth: float = DEFAULT_MIN_DEPTH
-    scaling: str | float = "median"
-
-    def __post_init__(self):
-        if not (math.isfinite(self.min_depth) and math.isfinite(self.max_depth)):
-            raise InputError("depth range", "min_depth and max_depth must be finite")
-        if not 0 < self.min_depth < self.max_depth:
-            raise InputError(
-                "depth range",
-                f"expected 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}",
-            )
-        scaling = self.scaling
-        if isinstance(scaling, str):
-            if scaling not in ("median", "none"):
-                raise InputError(
-                    "scaling", f"expected 'median', 'none' or a number, got {scaling!r}"
-                )
-        elif not (math.isfinite(float(scaling)) and float(scaling) > 0):
-            raise InputError("scaling", f"expected a positive finite factor, got {scaling}")
-        else:
-            object.__setattr__(self, "scaling", float(scaling))
-
-    def to_dict(self) -> dict:
-        return {"scaling": self.scaling, "min_depth": self.min_depth, "max_depth": self.max_depth}
-
-
-@dataclass(frozen=True)
-class DepthFrameResult:
-    """Metrics of one frame.
-
-    Attributes:
-        metrics: DEPTH_METRICS -> value (NaN for all when n_valid is 0).
-        scale: factor applied to the prediction (the median ratio, the fixed factor, or 1).
-        n_valid: number of valid ground-truth pixels used.
-        clip: clip (sequence) name, for aggregation.
-        frame: frame number, or None.
-    """
-
-    metrics: dict[str, float]
-    scale: float
-    n_valid: int
-    clip: str = ""
-    frame: int | None = None
-
-    def to_dict(self) -> dict:
-        return {
-            "clip": self.clip,
-            "frame": self.frame,
-            "n_valid": self.n_valid,
-            "scale": self.scale,
-            **self.metrics,
-        }
-
-
-def _depth_errors(gt: np.ndarray, pred: np.ndarray) -> dict[str, float]:
-    """The metrics of 1-D arrays of valid gt and (scaled, capped) predictions, both > 0."""
-    diff = gt - pred
-    abs_diff = np.abs(diff)
-    ratio = np.maximum(gt / pred, pred / gt)
-    return {
-        "abs_rel": float(np.mean(abs_diff / gt)),
-        "sq_rel": float(np.mean(diff**2 / gt)),
-        "rmse": float(np.sqrt(np.mean(diff**2))),
-        "rmse_log": float(np.sqrt(np.mean((np.log(gt) - np.log(pred)) ** 2))),
-        "mae": float(np.mean(abs_diff)),
-        "medae": float(np.median(abs_diff)),
-        "a1": float(np.mean(ratio < 1.25)),
-        "a2": float(np.mean(ratio < 1.25**2)),
-        "a3": float(np.mean(ratio < 1.25**3)),
-    }
-
-
-def depth_frame_metrics(
-    gt, pred, options: DepthOptions, mask=None, *, clip: str = "", frame: int | None = None
-) -> DepthFrameResult:
-    """Metrics of one depth map.
-
-    Args:
-        gt: (H, W) ground-truth depth (0 or non-finite = unknown), array or tensor.
-        pred: (H, W) predicted depth in any unit when median-scaled, else in gt's unit.
-        options: range and scaling.
-        mask: optional (H, W) bool/0-1 array; only pixels where it is true count.
-    Raises:
-        ShapeError: shapes differ.
-        InputError: the prediction is non-finite on a valid pixel, or its median is not
-            positive under median scaling.
-    """
-    gt = _as_float64(gt, "gt")
-    pred = _as_float64(pred, "pred")
-    if gt.ndim != 2:
-        raise ShapeError("gt", "(H, W)", gt.shape)
-    if pred.shape != gt.shape:
-        raise ShapeError("pred", str(gt.shape), pred.shape)
-    with np.errstate(invalid="ignore"):
-        valid = np.isfinite(gt) & (gt > 0) & (gt >= options.min_depth) & (gt <= options.max_depth)
-    if mask is not None:
-        mask = _as_float64(mask, "mask")
-        if mask.shape != gt.shape:
-            raise ShapeError("mask", str(gt.shape), mask.shape)
-        valid &= mask > 0
-    n_valid = int(valid.sum())
-    where = f"{clip or 'frame'}{'' if frame is None else f' {frame}'}"
-    if n_valid == 0:
-        logger.debug("%s: no valid ground-truth pixel", where)
-        return DepthFrameResult({k: math.nan for k in DEPTH_METRICS}, math.nan, 0, clip, frame)
-    g, p = gt[valid], pred[valid]
-    if not np.all(np.isfinite(p)):
-        raise InputError(
-            where,
-            f"prediction has {int((~np.isfinite(p)).sum())} non-finite values on valid pixels",
-        )
-    if options.scaling == "median":
-        median_pred = float(np.median(p))
-        if not median_pred > 0:
-            raise InputError(
-                where, f"median of the prediction is {median_pred}, cannot median-scale"
-            )
-        scale = float(np.median(g)) / median_pred
-    elif options.scaling == "none":
-        scale = 1.0
-    else:
-        scale = float(options.scaling)
-    # Scale first, then cap (Monodepth2's order): capping makes every prediction positive.
-    p = np.clip(p * scale, options.min_depth, options.max_depth)
-    return DepthFrameResult(_depth_errors(g, p), scale, n_valid, clip, frame)
-
-
-def _frames_first(x, name: str) -> np.ndarray:
-    """(N, H, W) from (H, W), (N, H, W) or (N, 1, H, W)."""
-    x = _as_float64(x, name)
-    if x.ndim == 2:
-        return x[None]
-    if x.ndim == 4 and x.shape[1] == 1:
-        return x[:, 0]
-    if x.ndim == 3:
-        return x
-    raise ShapeError(name, "(H, W), (N, H, W) or (N, 1, H, W)", x.shape)
-
-
-def depth_metrics(
-    gt,
-    pred,
-    options: DepthOptions,
-    mask=None,
-    *,
-    clip: str = "",
-    frames: Sequence[int] | None = None,
-) -> list[DepthFrameResult]:
-    """Per-frame metrics of a batch of depth maps (a validation batch, or a whole clip).
-
-    Args:
-        gt, pred: (H, W), (N, H, W) or (N, 1, H, W), arrays or tensors, same shape.
-        options: range and scaling.
-        mask: optional, the same shape as gt, or (H, W) shared by every frame.
-        clip: clip name recorded in each result.
-        frames: frame numbers recorded in each result (default 0..N-1).
-    """
-    g = _frames_first(gt, "gt")
-    p = _frames_first(pred, "pred")
-    if p.shape != g.shape:
-        raise ShapeError("pred", str(g.shape), p.shape)
-    m = None
-    if mask is not None:
-        m = _as_float64(mask, "mask")
-        m = np.broadcast_to(m, g.shape) if m.ndim == 2 else _frames_first(m, "mask")
-    numbers = list(range(len(g))) if frames is None else list(frames)
-    if len(numbers) != len(g):
-        raise ShapeError("frames", f"({len(g)},)", (len(numbers),))
-    return [
-        depth_frame_metrics(
-            g[i], p[i], options, None if m is None else m[i], clip=clip, frame=numbers[i]
-        )
-        for i in range(len(g))
-    ]
-
-
-def _mean_metrics(results: Sequence[DepthFrameResult]) -> dict:
-    used = [r for r in results if r.n_valid > 0]
-    out = {k: float(np.mean([r.metrics[k] for r in used])) for k in DEPTH_METRICS}
-    scales = np.array([r.scale for r in used])
-    out.update(
-        n_frames=len(used),
-        n_frames_without_valid_pixels=len(results) - len(used),
-        scale_median=float(np.median(scales)),
-        scale_std=float(np.std(scales)),
-    )
-    return out
-
-
-def aggregate_depth(results: Sequence[DepthFrameResult], options: DepthOptions) -> dict:
-    """Average per-frame results per clip and overall (every frame weighs the same).
-
-    Returns:
-        {"metric": "depth", "options": {...}, "overall": {metric: mean, n_frames, ...},
-         "per_clip": {clip: {...}}}; scale_median/scale_std describe the applied factors.
-    Raises:
-        InputError: no frame has a valid ground-truth pixel.
-    """
-    if not any(r.n_valid > 0 for r in results):
-        raise InputError(
-            "ground truth",
-            f"no valid pixel (gt > 0 within [{options.min_depth}, {options.max_depth}]) in "
-            f"{len(results)} frames",
-        )
-    clips: dict[str, list[DepthFrameResult]] = {}
-    for r in results:
-        clips.setdefault(r.clip, []).append(r)
-    per_clip = {
-        name: _mean_metrics(rs) for name, rs in clips.items() if any(r.n_valid > 0 for r in rs)
-    }
-    return {
-        "metric": "depth",
-        "options": options.to_dict(),
-        "overall": _mean_metrics(results),
-        "per_clip": per_clip,
-    }
-
-
-# ============================================================================================
-# Pose
-# ============================================================================================
 
 
 @dataclass(frozen=True)
@@ -399,8 +95,8 @@ def umeyama(src, dst, with_scale: bool = True) -> Similarity:
         AlignmentError: the points do not determine a rotation (fewer than 2 non-zero
             singular values of the cross-covariance, e.g. all points on one line).
     """
-    src = _as_float64(src, "src")
-    dst = _as_float64(dst, "dst")
+    src = as_float64(src, "src")
+    dst = as_float64(dst, "dst")
     if src.ndim != 2 or src.shape[1] != 3:
         raise ShapeError("src", "(N, 3)", src.shape)
     if dst.shape != src.shape:
@@ -426,8 +122,8 @@ def umeyama(src, dst, with_scale: bool = True) -> Similarity:
 
 
 def _check_pair(ref, est) -> tuple[np.ndarray, np.ndarray]:
-    ref = _as_float64(ref, "ref")
-    est = _as_float64(est, "est")
+    ref = as_float64(ref, "ref")
+    est = as_float64(est, "est")
     for name, poses in (("ref", ref), ("est", est)):
         if poses.ndim != 3 or poses.shape[1:] != (4, 4):
             raise ShapeError(name, "(N, 4, 4)", poses.shape)
@@ -494,7 +190,7 @@ def rotation_angle_deg(rot) -> np.ndarray:
     trace) keeps full precision at small angles, where arccos((tr - 1) / 2) loses half the
     digits.
     """
-    r = _project_to_so3(_as_float64(rot, "rot"))
+    r = _project_to_so3(as_float64(rot, "rot"))
     sin = 0.5 * np.linalg.norm(
         np.stack(
             [r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]],
@@ -508,7 +204,7 @@ def rotation_angle_deg(rot) -> np.ndarray:
 
 def error_stats(errors) -> dict[str, float]:
     """evo's statistics of an error array: rmse, mean, median, std (population), min, max, n."""
-    e = _as_float64(errors, "errors").reshape(-1)
+    e = as_float64(errors, "errors").reshape(-1)
     if e.size == 0:
         raise InputError("errors", "no error values to summarise")
     return {
