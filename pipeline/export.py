@@ -36,7 +36,7 @@ import cv2
 import numpy as np
 
 from prism.core.errors import InputError, PrismError
-from prism.datasets.c3vd import encode_depth
+from prism.datasets.c3vd_depth import encode_depth
 from prism.pipeline.store import DEFAULT_SHARD_FRAMES, Clip, Store
 
 log = logging.getLogger(__name__)

@@ -27,6 +27,7 @@ from typing import Literal
 import numpy as np
 
 from prism.core.errors import InputError
+from prism.datasets.c3vd_depth import decode_depth
 
 __all__ = [
     "DEPTH_FORMATS",
@@ -182,8 +183,6 @@ def load_depth(path: Path, fmt: DepthFormat, png_scale: float | None = None) -> 
         fmt: "c3vd", "npy" or "png16".
         png_scale: millimetres per unit, required for "png16".
     """
-    from prism.datasets.c3vd import decode_depth  # here: the adapter loads OpenCV and PyAV
-
     path = Path(path)
     if fmt == "c3vd":
         return decode_depth(_read_uint16_image(path), path, dtype=np.float64)

@@ -25,7 +25,7 @@ from typing import Sequence
 import numpy as np
 
 from prism.core.errors import InputError, ShapeError
-from prism.datasets.c3vd import DEPTH_RANGE_MM
+from prism.datasets.c3vd_depth import DEPTH_RANGE_MM
 from prism.train.numeric import as_float64
 
 __all__ = [

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from prism.datasets.c3vd import decode_depth
+from prism.datasets.c3vd_depth import decode_depth
 from prism.train import depth_metrics, trajectory_metrics
 from prism.train import trajectory_io as tio
 from prism.cli.eval import app

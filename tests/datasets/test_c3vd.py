@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from prism.datasets.c3vd import decode_depth, read_poses, sequence_name, split_of
+from prism.datasets.c3vd import read_poses, sequence_name, split_of
+from prism.datasets.c3vd_depth import decode_depth
 from prism.core.errors import InputError
 
 

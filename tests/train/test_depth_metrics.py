@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from prism.core.errors import InputError, ShapeError
-from prism.datasets.c3vd import decode_depth
+from prism.datasets.c3vd_depth import decode_depth
 from prism.train import depth_metrics as m
 
 

@@ -31,7 +31,8 @@ from typing import TextIO
 
 import numpy as np
 
-from prism.datasets.c3vd import encode_depth, split_of  # the format's one encoding; the paper's split
+from prism.datasets.c3vd import split_of  # the paper's split
+from prism.datasets.c3vd_depth import encode_depth  # the format's one encoding
 from prism.datasets.synthetic.writers.common import (
     ClipRequest,
     FrameSource,
