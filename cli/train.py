@@ -173,7 +173,8 @@ def _train(manifest, preset, config_file, stage, out, resume, overwrite, init, v
     from prism.manifests.official import check_test_clips, record_of_test_clips, warning_for_test_clips
     from prism.manifests.schema import load_manifest
     from prism.train.init import random_init_warning
-    from prism.train.loop import Trainer, TrainingError, planned_steps, stages_of, steps_done
+    from prism.train.loop import Trainer, TrainingError
+    from prism.train.schedule import planned_steps, stages_of, steps_done
 
     options = {
         "data": {"val_manifest": str(val_manifest) if val_manifest else None, "size": size, "workers": workers,

@@ -1,8 +1,9 @@
 """Checkpoints: one file holding everything needed to rebuild and resume a run.
 
-What prism.train.loop writes in every checkpoint (epoch checkpoints, best-stage<S>.pt,
-stage<S>.pt, init.pt with --save-init, last.pt): the weights payload, what prism-eval and
-`--init checkpoint:FILE` read,
+Built here (`weights_payload`, `with_resume_state`) and restored here (`restore`), so what a
+checkpoint holds is written in one place. What prism.train.loop writes in every checkpoint
+(epoch checkpoints, best-stage<S>.pt, stage<S>.pt, init.pt with --save-init, last.pt): the
+weights payload, what prism-eval and `--init checkpoint:FILE` read,
 
     {"format": "prism-checkpoint/1", "version": ..., "config": {...}, "task": "depth_pose" | "edgenet",
      "stage": "2", "models": {"depth": state_dict, "pose": state_dict},
@@ -26,8 +27,11 @@ data, never code, and a pickle that tries to run code is refused.
 
 from __future__ import annotations
 
+import copy
+import math
 import os
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +40,69 @@ import torch
 from prism.core.errors import InputError
 from prism.core.version import __version__
 from prism.models.weights import CHECKPOINT_FORMAT, read_weights_file
+
+
+@dataclass
+class StageState:
+    """Where a stage stands: completed epochs, steps within the current epoch, total steps, and
+    the best validation value so far (with its metric's name)."""
+
+    stage: str
+    epoch: int = 0
+    step_in_epoch: int = 0
+    step: int = 0
+    best: float = math.inf
+    best_metric: str | None = None
+
+
+def weights_payload(config: Any, task: Any, state: StageState, maps: dict[str, Any],
+                    record: dict[str, Any]) -> dict[str, Any]:
+    """The payload of every checkpoint: the networks and what they are (what evaluation and
+    `--init checkpoint:FILE` read).
+
+    Args:
+        config: the run's TrainConfig (stored as its dict).
+        task: the training task (its `task_name` and its networks' state dicts).
+        state: the stage's position and best value.
+        maps: what made each map the task reads (prism.train.map_record).
+        record: the run's record, copied (the loop goes on changing its own).
+    """
+    return {
+        "config": config.to_dict(),
+        "task": task.task_name,
+        "stage": state.stage,
+        "models": {name: m.state_dict() for name, m in task.models().items()},
+        "epoch": state.epoch,
+        "step": state.step,
+        "best": state.best,
+        "best_metric": state.best_metric,
+        "maps": maps,
+        "record": copy.deepcopy(record),
+    }
+
+
+def with_resume_state(weights: dict[str, Any], optimizer: torch.optim.Optimizer, state: StageState,
+                   generators: dict[str, torch.Generator]) -> dict[str, Any]:
+    """last.pt's payload: `weights` (a `weights_payload`) plus what --resume needs."""
+    return {
+        **weights,
+        "optimizer": optimizer.state_dict(),
+        "step_in_epoch": state.step_in_epoch,
+        "rng": {name: g.get_state() for name, g in generators.items()},
+    }
+
+
+def restore(payload: dict[str, Any], task: Any, optimizer: torch.optim.Optimizer,
+            generators: dict[str, torch.Generator]) -> StageState:
+    """Put a last.pt `payload` (a `with_resume_state` payload) back: the networks' weights, the optimiser,
+    the generators' states; returns the stage's position."""
+    for name, module in task.models().items():
+        module.load_state_dict(payload["models"][name])
+    optimizer.load_state_dict(payload["optimizer"])
+    for name, g in generators.items():
+        g.set_state(payload["rng"][name])
+    return StageState(payload["stage"], payload["epoch"], payload["step_in_epoch"], payload["step"],
+                      payload["best"], payload.get("best_metric"))
 
 
 def save_checkpoint(payload: dict[str, Any], path: Path) -> None:

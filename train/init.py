@@ -9,14 +9,17 @@ Extra input channels of a widened first convolution start from the mean RGB kern
 prism.models.resnet.widen_first_conv). Every missing, unexpected, skipped or adapted key is
 reported in the returned lines; strict loading turns a missing or unexpected key into an error.
 
-`init_record` is what a run records of its start (config.yaml's record section and every
+`start_weights` fills a fresh stage of a run: the init spec for the run's first stage, stage 2's
+chosen checkpoint (`stage3_start`) for stage 3 after it. `init_record` is what a run records of its start (config.yaml's record section and every
 checkpoint): the spec, or "random", and the sha256 of each weight file the spec reads, so that
 a result names the exact weights it grew from.
 """
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
+from typing import Any
 
 from torch import nn
 
@@ -25,6 +28,8 @@ from prism.train.checkpoint import load_checkpoint
 from prism.models.monodepth2 import FILES as MONODEPTH2_FILES
 from prism.models.monodepth2 import load_monodepth2
 from prism.models.resnet import load_torchvision_resnet
+
+log = logging.getLogger(__name__)
 
 KINDS = ("monodepth2", "resnet", "checkpoint", "dexined")
 
@@ -112,3 +117,62 @@ def initialise(task: nn.Module, spec: str) -> list[str]:
     if not found:
         raise InputError(path, f"holds networks {sorted(payload['models'])}, none of {sorted(models)}")
     return lines
+
+
+def start_weights(task: nn.Module, stage: str, init: str | None, record: dict[str, Any], out: Path,
+                  validated: bool) -> None:
+    """Fill a fresh stage's networks: the init spec for the run's first stage, stage 2's chosen
+    checkpoint (`stage3_start`) for stage 3 after it; records in the run's `record` what was read
+    (with sha256): `record["init"]` and the stage's `start`.
+
+    Args:
+        init: the init spec for the run's first stage; None for a stage after the first.
+        out: the run folder (stage 2's checkpoints, for stage 3).
+        validated: the run has a validation manifest (stage 2's best may be chosen).
+
+    Raises:
+        InputError: stage 3 with no stage-2 weights and no --init.
+    """
+    entry = record["stages"][stage]
+    if stage == "3" and init is None:
+        start = stage3_start(out, record["stages"].get("2", {}), validated)
+        if start is None:
+            raise InputError("--init", "stage 3 needs stage-2 weights: run stage 2 first or pass "
+                                       "--init checkpoint:FILE")
+        path, entry["start"] = start
+        for line in initialise(task, f"checkpoint:{path}"):
+            log.info(line)
+        return
+    if init is not None:
+        for line in initialise(task, init):
+            log.info(line)
+    record["init"] = init_record(init)
+    if stage == "3":  # stage 3 alone: it starts from the --init weights
+        files = record["init"]["files"]
+        entry["start"] = {"rule": f"--init {init} (a stage-3 run alone)", **(
+            {"checkpoint": next(iter(files)), "sha256": next(iter(files.values()))} if len(files) == 1
+            else {"files": dict(files)})}
+
+
+def stage3_start(out: Path, stage2: dict[str, Any], validated: bool) -> tuple[Path, dict[str, Any]] | None:
+    """The stage-2 checkpoint in run folder `out` that stage 3 starts from, and its record: the
+    rule that chose it, the file, its sha256 and its step. None when stage 2 left none.
+
+    The rule: stage 2's best (best-stage2.pt) when a validation manifest chose one (`stage2`, the
+    record of stage 2, has "best"), else stage 2's last weights (stage2.pt), and the record says why.
+    """
+    from prism.pipeline.maps.extractors import file_sha256
+
+    best, last = out / "best-stage2.pt", out / "stage2.pt"
+    if validated and best.is_file() and "best" in stage2:
+        path, step = best, stage2["best"]["step"]
+        rule = (f"best-stage2.pt: stage 2's checkpoint with the lowest {stage2['best']['metric']} on the "
+                "validation manifest")
+    elif last.is_file():
+        path, step = last, stage2.get("steps")
+        why = ("no validation value of stage 2 was finite" if validated
+               else "no --val-manifest, so no best to choose")
+        rule = f"stage2.pt: stage 2's last weights ({why})"
+    else:
+        return None
+    return path, {"rule": rule, "checkpoint": str(path.resolve()), "sha256": file_sha256(path), "step": step}

@@ -47,27 +47,36 @@ from __future__ import annotations
 import copy
 import json
 import logging
-import math
 import os
 import signal
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable
 
-import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
 from prism.core.errors import InputError, PrismError
-from prism.train.checkpoint import first_nonfinite, link_checkpoint, load_checkpoint, save_checkpoint
+from prism.train.checkpoint import (
+    StageState,
+    first_nonfinite,
+    link_checkpoint,
+    load_checkpoint,
+    restore,
+    with_resume_state,
+    save_checkpoint,
+    weights_payload,
+)
 from prism.train.config import TrainConfig, from_dict, save_yaml
 from prism.train.board import open_board, preview_disparity
 from prism.train.data import Batch, ManifestDataset, collate
 from prism.core.devices import resolve_device
 from prism.train.flip import flip_batch, flip_draws
+from prism.train.init import start_weights
 from prism.train.depth_metrics import DepthOptions
 from prism.train.task import DepthPoseTask, EdgeNetTask
+from prism.train.schedule import epoch_order, lr_at_epoch, stage_rank, stages_of
 from prism.train.validate import Validation, plan, validate
 
 log = logging.getLogger(__name__)
@@ -80,50 +89,6 @@ class TrainingError(PrismError):
     """
 
     exit_code = 1
-
-
-def lr_at_epoch(config: TrainConfig, epoch: int) -> float:
-    """Learning rate during epoch `epoch` (0-based): x gamma after every `step_epochs` epochs."""
-    return config.optim.lr * config.optim.gamma ** (epoch // config.optim.step_epochs)
-
-
-def stages_of(config: TrainConfig) -> list[str]:
-    return {"all": ["2", "3"], "1": ["1"], "2": ["2"], "3": ["3"]}[config.run.stage]
-
-
-def planned_steps(config: TrainConfig, n_samples: int, world: int = 1) -> dict[str, int]:
-    """The optimiser steps each stage of the run takes in full, in the run's stage order.
-
-    A stage runs `optim.epochs` epochs of a rank's share of the `n_samples` (every world-th),
-    in batches of `optim.batch_size`; training drops a last partial batch, except when the
-    share is smaller than one batch (then it is that one batch). `optim.max_steps` caps each
-    stage. For the progress bar's total: an estimate only where a stage is interrupted.
-    """
-    per_rank = -(-n_samples // world)  # rank 0's share, the largest
-    batch = config.optim.batch_size
-    batches = per_rank // batch if per_rank >= batch else min(per_rank, 1)
-    steps = config.optim.epochs * batches
-    if config.optim.max_steps:
-        steps = min(steps, config.optim.max_steps)
-    return {stage: steps for stage in stages_of(config)}
-
-
-def steps_done(planned: dict[str, int], payload: dict[str, Any] | None) -> dict[str, int]:
-    """The steps of `planned` a resumed run has behind it: every stage before the one its
-    last.pt `payload` holds in full, and that stage's `step`; none for a new run."""
-    if payload is None:
-        return {}
-    done = {stage: steps for stage, steps in planned.items() if _stage_rank(stage) < _stage_rank(payload["stage"])}
-    if payload["stage"] in planned:
-        done[payload["stage"]] = int(payload["step"])
-    return done
-
-
-def epoch_order(n_samples: int, seed: int, stage: str, epoch: int, rank: int = 0, world: int = 1) -> list[int]:
-    """The sample order of one epoch: seeded by (seed, stage, epoch); rank r takes every world-th."""
-    generator = torch.Generator().manual_seed(seed * 1_000_003 + int(stage) * 10_007 + epoch)
-    order = torch.randperm(n_samples, generator=generator).tolist()
-    return order[rank::world]
 
 
 def _worker_init(_: int) -> None:
@@ -141,15 +106,31 @@ def build_task(config: TrainConfig, stage: str) -> torch.nn.Module:
 
 
 @dataclass
-class StageState:
-    """Where a stage stands: completed epochs, steps within the current epoch, total steps."""
+class _StageRun:
+    """One stage while it trains: its task, the model the steps call (the task, wrapped for DDP or
+    compiled), data, optimiser, generators, position, and the loop's counters."""
 
     stage: str
-    epoch: int = 0
-    step_in_epoch: int = 0
-    step: int = 0
-    best: float = math.inf
-    best_metric: str | None = None
+    task: torch.nn.Module
+    model: torch.nn.Module
+    dataset: ManifestDataset
+    val_plan: tuple[bool, bool] | None
+    optimizer: torch.optim.Optimizer
+    generators: dict[str, torch.Generator]
+    state: StageState
+    params: list[torch.Tensor]
+    bad_in_row: int = 0
+    last_losses: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class _Window:
+    """The steps since the last `train` record: summed outputs, samples, steps, start time."""
+
+    start: float = field(default_factory=time.perf_counter)
+    samples: int = 0
+    steps: int = 0
+    sums: dict[str, torch.Tensor] = field(default_factory=dict)
 
 
 @dataclass
@@ -247,29 +228,13 @@ class Trainer:
         with open(self.out / "metrics.jsonl", "a") as handle:
             handle.write(json.dumps(record, sort_keys=True) + "\n")
 
-    def _weights_payload(self, task, state: StageState) -> dict[str, Any]:
-        """What evaluation and --init checkpoint:FILE read: the networks and what they are."""
-        return {
-            "config": self.config.to_dict(),
-            "task": task.task_name,
-            "stage": state.stage,
-            "models": {name: m.state_dict() for name, m in task.models().items()},
-            "epoch": state.epoch,
-            "step": state.step,
-            "best": state.best,
-            "best_metric": state.best_metric,
-            "maps": self._maps_record(task),
-            "record": copy.deepcopy(self.record),
-        }
+    def _weights(self, task, state: StageState) -> dict[str, Any]:
+        """The weights payload of `task` now (prism.train.checkpoint.weights_payload)."""
+        return weights_payload(self.config, task, state, self._maps_record(task), self.record)
 
-    def _payload(self, task, optimizer, state: StageState, generators: dict[str, torch.Generator]) -> dict[str, Any]:
-        """The weights payload plus what --resume needs (last.pt only)."""
-        return {
-            **self._weights_payload(task, state),
-            "optimizer": optimizer.state_dict(),
-            "step_in_epoch": state.step_in_epoch,
-            "rng": {name: g.get_state() for name, g in generators.items()},
-        }
+    def _last(self, run: _StageRun) -> dict[str, Any]:
+        """last.pt's payload now: the weights plus what --resume needs."""
+        return with_resume_state(self._weights(run.task, run.state), run.optimizer, run.state, run.generators)
 
     def _prune_epochs(self, stage: str, epoch: int) -> None:
         """Delete the stage's per-epoch checkpoints older than the newest `run.keep_epochs`
@@ -327,7 +292,7 @@ class Trainer:
         return {**copy.deepcopy(self._caller_record),
                 "description": run_description(self.config), "configuration": configuration_of(self.config),
                 "stages_planned": stages_of(self.config), "stages_run": [],
-                # the files and their sha256 once they are read (_initial_weights)
+                # the files and their sha256 once they are read (prism.train.init.start_weights)
                 "init": {"spec": init or "random", "files": {}}, "stages": {}}
 
     # --- running -----------------------------------------------------------------------------
@@ -338,7 +303,7 @@ class Trainer:
         resume_payload = self.resume_state() if resume else None
         self.out.mkdir(parents=True, exist_ok=True)
         # The init spec fills the first stage run here; stage 3 after stage 2 starts from stage 2's
-        # best or last checkpoint (_stage3_start).
+        # best or last checkpoint (prism.train.init.stage3_start).
         init = init if init is not None else self.config.model.init
         self.record = self._new_record(init)
         if resume_payload is not None:
@@ -353,7 +318,7 @@ class Trainer:
         signal.signal(signal.SIGINT, self._on_sigint)
         try:
             for stage in stages_of(self.config):
-                if resume_payload is not None and _stage_rank(stage) < _stage_rank(resume_payload["stage"]):
+                if resume_payload is not None and stage_rank(stage) < stage_rank(resume_payload["stage"]):
                     continue  # finished before the interruption
                 payload = resume_payload if resume_payload is not None and resume_payload["stage"] == stage else None
                 summary["stages"][stage] = self._run_stage(stage, payload, init)
@@ -392,60 +357,34 @@ class Trainer:
         self._interrupted = True
         log.warning("interrupt: saving last.pt after this step (Ctrl-C again to abort)")
 
-    def _initial_weights(self, task, stage: str, init: str | None) -> None:
-        """Fill a fresh stage's networks: the init spec for the run's first stage, stage 2's
-        chosen checkpoint for stage 3 after it; records what was read (with sha256)."""
-        from prism.train.init import init_record, initialise
-
-        entry = self.record["stages"][stage]
-        if stage == "3" and init is None:
-            start = self._stage3_start()
-            if start is None:
-                raise InputError("--init", "stage 3 needs stage-2 weights: run stage 2 first or pass "
-                                           "--init checkpoint:FILE")
-            path, entry["start"] = start
-            init = f"checkpoint:{path}"
-            for line in initialise(task, init):
-                log.info(line)
-            return
-        if init is not None:
-            for line in initialise(task, init):
-                log.info(line)
-        self.record["init"] = init_record(init)
-        if stage == "3":  # stage 3 alone: it starts from the --init weights
-            files = self.record["init"]["files"]
-            entry["start"] = {"rule": f"--init {init} (a stage-3 run alone)", **(
-                {"checkpoint": next(iter(files)), "sha256": next(iter(files.values()))} if len(files) == 1
-                else {"files": dict(files)})}
-
-    def _stage3_start(self) -> tuple[Path, dict[str, Any]] | None:
-        """The stage-2 checkpoint stage 3 of this run starts from, and its record: the rule that
-        chose it, the file, its sha256 and its step. None when stage 2 left none.
-
-        The rule: stage 2's best (best-stage2.pt) when a validation manifest chose one, else
-        stage 2's last weights (stage2.pt), and the record says why.
-        """
-        from prism.pipeline.maps.extractors import file_sha256
-
-        stage2 = self.record["stages"].get("2", {})
-        best, last = self.out / "best-stage2.pt", self.out / "stage2.pt"
-        if self.val_manifest is not None and best.is_file() and "best" in stage2:
-            path, step = best, stage2["best"]["step"]
-            rule = (f"best-stage2.pt: stage 2's checkpoint with the lowest {stage2['best']['metric']} on the "
-                    "validation manifest")
-        elif last.is_file():
-            path, step = last, stage2.get("steps")
-            why = ("no validation value of stage 2 was finite" if self.val_manifest is not None
-                   else "no --val-manifest, so no best to choose")
-            rule = f"stage2.pt: stage 2's last weights ({why})"
-        else:
-            return None
-        return path, {"rule": rule, "checkpoint": str(path.resolve()), "sha256": file_sha256(path), "step": step}
-
     def _run_stage(self, stage: str, payload: dict[str, Any] | None, init: str | None) -> dict[str, Any]:
+        """Train one stage, from its start or from `payload` (a last.pt of it), to its end or a stop."""
+        cfg = self.config
+        run = self._start_stage(stage, payload, init)
+        state, max_steps = run.state, cfg.optim.max_steps
+        while state.epoch < cfg.optim.epochs and not (max_steps and state.step >= max_steps):
+            finished_epoch = self._train_epoch(run)
+            if self._interrupted:
+                self._save(self._last(run), "last.pt")
+                self._write_record({"kind": "interrupted", "stage": stage, "epoch": state.epoch, "step": state.step})
+                return {"steps": state.step, "interrupted": True, "losses": run.last_losses}
+            if finished_epoch:
+                state.epoch += 1
+                state.step_in_epoch = 0
+            self._end_epoch(run)
+        if self.dist.is_main and not (self.out / f"stage{stage}.pt").is_file():
+            # Resumed from a last.pt of the stage's end and no stage<S>.pt: a run of a version
+            # that linked stage<S>.pt to last.pt after it, killed between the two.
+            self._save(self._weights(run.task, state), f"stage{stage}.pt")
+        return {"steps": state.step, "epochs": state.epoch, "losses": run.last_losses,
+                "checkpoint": str(self.out / f"stage{stage}.pt")}
+
+    def _start_stage(self, stage: str, payload: dict[str, Any] | None, init: str | None) -> _StageRun:
+        """Build the stage's task, data, optimiser and generators: fresh (its initial weights, and
+        init.pt with --save-init), or restored from `payload`."""
         cfg = self.config
         seed = cfg.run.seed
-        torch.manual_seed(seed + _stage_rank(stage))
+        torch.manual_seed(seed + stage_rank(stage))
         task = build_task(cfg, stage).to(self.device)
         if payload is None:
             self.record["stages"][stage] = {
@@ -453,12 +392,12 @@ class Trainer:
                 "trains": [name for name, m in task.models().items() if any(p.requires_grad for p in m.parameters())],
                 "edge_guided_loss": bool(getattr(task, "uses_edge_loss", False)),
             }
-            self._initial_weights(task, stage, init)
+            start_weights(task, stage, init, self.record, self.out, validated=self.val_manifest is not None)
             self._write_config()
             if cfg.run.save_init and stage == stages_of(cfg)[0]:
                 # The networks before any step: evaluating it next to the trained run shows what
                 # training changed (prism-demo does). Asked for only: it is as large as stage2.pt.
-                self._save(self._weights_payload(task, StageState(stage)), "init.pt")
+                self._save(self._weights(task, StageState(stage)), "init.pt")
         dataset = self._dataset(self.manifest, task)
         if len(dataset) == 0:
             raise InputError(self.manifest.path, "manifest has no samples")
@@ -481,123 +420,121 @@ class Trainer:
         }
         state = StageState(stage)
         if payload is not None:
-            for name, module in task.models().items():
-                module.load_state_dict(payload["models"][name])
-            optimizer.load_state_dict(payload["optimizer"])
-            state = StageState(stage, payload["epoch"], payload["step_in_epoch"], payload["step"], payload["best"],
-                               payload.get("best_metric"))
-            for name, g in generators.items():
-                g.set_state(payload["rng"][name])
+            state = restore(payload, task, optimizer, generators)
             # A checkpoint written before records existed: what its stage did before is unknown.
             self.record["stages"].setdefault(stage, {"finished": False, "resumed_without_record": True})
         params = [p for group in optimizer.param_groups for p in group["params"]]
-        bad_in_row = 0
-        last_losses: dict[str, float] = {}
-        max_steps = cfg.optim.max_steps
-        while state.epoch < cfg.optim.epochs and not (max_steps and state.step >= max_steps):
-            for group in optimizer.param_groups:
-                group["lr"] = lr_at_epoch(cfg, state.epoch)
-            order = epoch_order(len(dataset), seed, stage, state.epoch, self.dist.rank, self.dist.world)
-            skip = state.step_in_epoch * cfg.optim.batch_size
-            loader = self._loader(dataset, order[skip:])
-            task.train()
-            sums: dict[str, torch.Tensor] = {}
-            window_start, window_samples, window_steps = time.perf_counter(), 0, 0
-            finished_epoch = True
+        return _StageRun(stage, task, model, dataset, val_plan, optimizer, generators, state, params)
 
-            def log_window() -> dict[str, float]:
-                # The only host-device sync besides the finiteness check: once per log interval.
-                elapsed = max(time.perf_counter() - window_start, 1e-9)
-                losses = {k: float(v) / window_steps for k, v in sums.items()}
-                self._write_record({"kind": "train", "stage": stage, "epoch": state.epoch, "step": state.step,
-                                    "lr": optimizer.param_groups[0]["lr"],
-                                    "samples_per_s": window_samples / elapsed, **losses})
-                return losses
+    def _train_epoch(self, run: _StageRun) -> bool:
+        """Train the rest of the current epoch; False when a stop (max_steps, Ctrl-C) cut it short."""
+        cfg, state, max_steps = self.config, run.state, self.config.optim.max_steps
+        for group in run.optimizer.param_groups:
+            group["lr"] = lr_at_epoch(cfg, state.epoch)
+        order = epoch_order(len(run.dataset), cfg.run.seed, run.stage, state.epoch, self.dist.rank, self.dist.world)
+        loader = self._loader(run.dataset, order[state.step_in_epoch * cfg.optim.batch_size:])
+        run.task.train()
+        window, finished_epoch = _Window(), True
+        for batch in loader:
+            taken = self._step(run, batch)
+            if taken is None:
+                continue  # a skipped step: the stop checks below wait for a step taken
+            out, batch = taken
+            window.steps += 1
+            window.samples += batch.frames.shape[0]
+            for k, v in out.items():
+                window.sums[k] = window.sums.get(k, 0.0) + v.detach().float()
+            if self._board is not None and self._board.wants_image(state.step):
+                disparity = preview_disparity(run.task, batch)
+                if disparity is not None:
+                    self._board.image(run.stage, state.step, disparity)
+            if state.step % cfg.run.log_every == 0:
+                run.last_losses = self._log_window(run, window)
+                window = _Window()
+            if self._interrupted or (max_steps and state.step >= max_steps):
+                finished_epoch = state.step_in_epoch * cfg.optim.batch_size >= len(order)
+                break
+        if window.steps:  # the steps since the last record (an epoch's end, a stop, an interrupt)
+            run.last_losses = self._log_window(run, window)
+        return finished_epoch
 
-            for batch in loader:
-                # Drawn from the CPU indices before the copy: no device sync.
-                flips = flip_draws(seed, stage, state.epoch, batch.index) if cfg.data.flip else None
-                batch = batch.to(self.device, non_blocking=True)
-                if flips is not None:
-                    batch = flip_batch(batch, flips.to(self.device, non_blocking=True))
-                with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.autocast):
-                    out = model(batch, generators["automask"], generators["jitter"])
-                loss = out["loss"]
-                state.step_in_epoch += 1
-                optimizer.zero_grad(set_to_none=True)
-                # Backward before the check: under DDP every rank must take part in the gradients'
-                # all-reduce, and a rank's non-finite loss reaches every rank's gradients.
-                loss.backward()
-                grads = [p.grad for p in params if p.grad is not None]
-                norm = torch.nn.utils.get_total_norm(grads) if grads else torch.zeros((), device=loss.device)
-                # One scalar sync per step: a non-finite loss or gradient must not reach the weights
-                # (a gradient norm that overflows is treated as non-finite: its step would be as wild).
-                if not bool(torch.isfinite(loss.detach()) & torch.isfinite(norm)):
-                    bad_in_row += 1
-                    reason = "non-finite loss" if not bool(torch.isfinite(loss.detach())) else "non-finite gradients"
-                    self._write_record({"kind": "skipped_step", "stage": stage, "epoch": state.epoch,
-                                        "step": state.step, "reason": reason, "in_a_row": bad_in_row})
-                    optimizer.zero_grad(set_to_none=True)
-                    # A forward in train mode updates BatchNorm's statistics, skipped step or not.
-                    self._check_finite({n: m.state_dict() for n, m in task.models().items()}, stage, state.step)
-                    if bad_in_row >= cfg.run.max_bad_steps:
-                        raise TrainingError(f"{bad_in_row} steps in a row with a non-finite loss or gradients at "
-                                            f"step {state.step}; lower the learning rate or check the data")
-                    continue
-                bad_in_row = 0
-                optimizer.step()
-                state.step += 1
-                window_steps += 1
-                window_samples += batch.frames.shape[0]
-                for k, v in out.items():
-                    sums[k] = sums.get(k, 0.0) + v.detach().float()
-                if self._board is not None and self._board.wants_image(state.step):
-                    disparity = preview_disparity(task, batch)
-                    if disparity is not None:
-                        self._board.image(stage, state.step, disparity)
-                if state.step % cfg.run.log_every == 0:
-                    last_losses = log_window()
-                    sums, window_start, window_samples, window_steps = {}, time.perf_counter(), 0, 0
-                if self._interrupted or (max_steps and state.step >= max_steps):
-                    finished_epoch = state.step_in_epoch * cfg.optim.batch_size >= len(order)
-                    break
-            if window_steps:  # the steps since the last record (an epoch's end, a stop, an interrupt)
-                last_losses = log_window()
-            if self._interrupted:
-                self._save(self._payload(task, optimizer, state, generators), "last.pt")
-                self._write_record({"kind": "interrupted", "stage": stage, "epoch": state.epoch, "step": state.step})
-                return {"steps": state.step, "interrupted": True, "losses": last_losses}
-            if finished_epoch:
-                state.epoch += 1
-                state.step_in_epoch = 0
-            result = self._validate(task, stage, state, val_plan)
-            # Weights only under every name but last.pt (see the module docstring).
-            names = [f"checkpoints/stage{stage}_epoch{state.epoch:03d}.pt"] if cfg.run.keep_epochs else []
-            entry = self.record["stages"][stage]
-            if result is not None and result.value < state.best:
-                state.best, state.best_metric = result.value, result.metric
-                names.append(f"best-stage{stage}.pt")  # one per stage: stage 3 must not replace stage 2's
-                entry["best"] = {"checkpoint": f"best-stage{stage}.pt", "metric": result.metric,
-                                 "value": float(result.value), "epoch": state.epoch, "step": state.step}
-            if state.epoch >= cfg.optim.epochs or (max_steps and state.step >= max_steps):
-                # This save is the stage's last: its record says so (stage<S>.pt shares its bytes).
-                entry.update(finished=True, epochs=state.epoch, steps=state.step, checkpoint=f"stage{stage}.pt")
-                if stage not in self.record["stages_run"]:
-                    self.record["stages_run"].append(stage)
-                names.append(f"stage{stage}.pt")
-            # The weights before last.pt: a kill between the two leaves last.pt one epoch behind,
-            # and --resume redoes that epoch and rewrites them (never a last.pt ahead of them).
-            if names:
-                self._save(self._weights_payload(task, state), *names)
-            self._save(self._payload(task, optimizer, state, generators), "last.pt")
-            if cfg.run.keep_epochs:
-                self._prune_epochs(stage, state.epoch)
-        if self.dist.is_main and not (self.out / f"stage{stage}.pt").is_file():
-            # Resumed from a last.pt of the stage's end and no stage<S>.pt: a run of a version
-            # that linked stage<S>.pt to last.pt after it, killed between the two.
-            self._save(self._weights_payload(task, state), f"stage{stage}.pt")
-        return {"steps": state.step, "epochs": state.epoch, "losses": last_losses,
-                "checkpoint": str(self.out / f"stage{stage}.pt")}
+    def _step(self, run: _StageRun, batch: Batch) -> tuple[dict[str, torch.Tensor], Batch] | None:
+        """One optimiser step on `batch`: its outputs and the batch on the device, or None when the
+        loss or the gradients were not finite (the step is skipped and recorded).
+
+        Raises:
+            TrainingError: `run.max_bad_steps` skipped steps in a row, or weights no longer finite.
+        """
+        cfg, state, optimizer = self.config, run.state, run.optimizer
+        # Drawn from the CPU indices before the copy: no device sync.
+        flips = flip_draws(cfg.run.seed, run.stage, state.epoch, batch.index) if cfg.data.flip else None
+        batch = batch.to(self.device, non_blocking=True)
+        if flips is not None:
+            batch = flip_batch(batch, flips.to(self.device, non_blocking=True))
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.autocast):
+            out = run.model(batch, run.generators["automask"], run.generators["jitter"])
+        loss = out["loss"]
+        state.step_in_epoch += 1
+        optimizer.zero_grad(set_to_none=True)
+        # Backward before the check: under DDP every rank must take part in the gradients'
+        # all-reduce, and a rank's non-finite loss reaches every rank's gradients.
+        loss.backward()
+        grads = [p.grad for p in run.params if p.grad is not None]
+        norm = torch.nn.utils.get_total_norm(grads) if grads else torch.zeros((), device=loss.device)
+        # One scalar sync per step: a non-finite loss or gradient must not reach the weights
+        # (a gradient norm that overflows is treated as non-finite: its step would be as wild).
+        if not bool(torch.isfinite(loss.detach()) & torch.isfinite(norm)):
+            run.bad_in_row += 1
+            reason = "non-finite loss" if not bool(torch.isfinite(loss.detach())) else "non-finite gradients"
+            self._write_record({"kind": "skipped_step", "stage": run.stage, "epoch": state.epoch,
+                                "step": state.step, "reason": reason, "in_a_row": run.bad_in_row})
+            optimizer.zero_grad(set_to_none=True)
+            # A forward in train mode updates BatchNorm's statistics, skipped step or not.
+            self._check_finite({n: m.state_dict() for n, m in run.task.models().items()}, run.stage, state.step)
+            if run.bad_in_row >= cfg.run.max_bad_steps:
+                raise TrainingError(f"{run.bad_in_row} steps in a row with a non-finite loss or gradients at "
+                                    f"step {state.step}; lower the learning rate or check the data")
+            return None
+        run.bad_in_row = 0
+        optimizer.step()
+        state.step += 1
+        return out, batch
+
+    def _log_window(self, run: _StageRun, window: _Window) -> dict[str, float]:
+        """Write the window's `train` record; returns its mean losses."""
+        # The only host-device sync besides the finiteness check: once per log interval.
+        elapsed = max(time.perf_counter() - window.start, 1e-9)
+        losses = {k: float(v) / window.steps for k, v in window.sums.items()}
+        self._write_record({"kind": "train", "stage": run.stage, "epoch": run.state.epoch, "step": run.state.step,
+                            "lr": run.optimizer.param_groups[0]["lr"],
+                            "samples_per_s": window.samples / elapsed, **losses})
+        return losses
+
+    def _end_epoch(self, run: _StageRun) -> None:
+        """Validate, then write the epoch's checkpoints: the weights under their names, then last.pt."""
+        cfg, stage, state, max_steps = self.config, run.stage, run.state, self.config.optim.max_steps
+        result = self._validate(run.task, stage, state, run.val_plan)
+        # Weights only under every name but last.pt (see the module docstring).
+        names = [f"checkpoints/stage{stage}_epoch{state.epoch:03d}.pt"] if cfg.run.keep_epochs else []
+        entry = self.record["stages"][stage]
+        if result is not None and result.value < state.best:
+            state.best, state.best_metric = result.value, result.metric
+            names.append(f"best-stage{stage}.pt")  # one per stage: stage 3 must not replace stage 2's
+            entry["best"] = {"checkpoint": f"best-stage{stage}.pt", "metric": result.metric,
+                             "value": float(result.value), "epoch": state.epoch, "step": state.step}
+        if state.epoch >= cfg.optim.epochs or (max_steps and state.step >= max_steps):
+            # This save is the stage's last: its record says so (stage<S>.pt shares its bytes).
+            entry.update(finished=True, epochs=state.epoch, steps=state.step, checkpoint=f"stage{stage}.pt")
+            if stage not in self.record["stages_run"]:
+                self.record["stages_run"].append(stage)
+            names.append(f"stage{stage}.pt")
+        # The weights before last.pt: a kill between the two leaves last.pt one epoch behind,
+        # and --resume redoes that epoch and rewrites them (never a last.pt ahead of them).
+        if names:
+            self._save(self._weights(run.task, state), *names)
+        self._save(self._last(run), "last.pt")
+        if cfg.run.keep_epochs:
+            self._prune_epochs(stage, state.epoch)
 
     def _validate(self, task, stage: str, state: StageState, val_plan: tuple[bool, bool] | None) -> Validation | None:
         """Measure the task on the validation manifest (None without one); see prism.train.validate."""
@@ -612,7 +549,3 @@ class Trainer:
         self._write_record({"kind": "val", "stage": stage, "epoch": state.epoch, "step": state.step,
                             "metric": result.metric, "value": result.value, **result.scalars})
         return result
-
-
-def _stage_rank(stage: str) -> int:
-    return {"1": 1, "2": 2, "3": 3}[stage]

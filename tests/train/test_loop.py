@@ -15,7 +15,8 @@ from prism.core.errors import InputError
 from prism.train.checkpoint import first_nonfinite, load_checkpoint
 from prism.train.config import from_dict
 from prism.train.data import ManifestDataset, collate
-from prism.train.loop import Trainer, TrainingError, lr_at_epoch, planned_steps, steps_done
+from prism.train.loop import Trainer, TrainingError
+from prism.train.schedule import planned_steps
 from prism.train.presets import PRESETS, preset_config
 from prism.train.task import DepthPoseTask
 from tests.train.fixtures import make_manifest, make_store
@@ -48,31 +49,6 @@ def _config(preset: str, out: Path, **optim):
 def _losses(run_dir: Path) -> list[tuple[str, int, float]]:
     records = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     return [(r["stage"], r["step"], r["loss"]) for r in records if r["kind"] == "train"]
-
-
-def test_lr_steps_down_after_step_epochs():
-    config = replace(preset_config("baseline"), optim=replace(preset_config("baseline").optim, lr=1e-4, step_epochs=15))
-    assert lr_at_epoch(config, 14) == pytest.approx(1e-4)
-    assert lr_at_epoch(config, 15) == pytest.approx(1e-5)
-
-
-@pytest.mark.parametrize("n_samples, world, max_steps, steps", [
-    (100, 1, None, 160),  # 8 full batches of 12 (the last 4 samples dropped) x 20 epochs
-    (100, 4, None, 40),  # rank 0's 25 samples: 2 batches
-    (100, 1, 50, 50),  # --max-steps caps each stage
-    (5, 1, None, 20),  # fewer samples than a batch: one partial batch an epoch
-])
-def test_planned_steps_are_epochs_times_batches_capped_by_max_steps(n_samples, world, max_steps, steps):
-    config = preset_config("prism")  # stages 2 and 3, batches of 12, 20 epochs
-    config = replace(config, optim=replace(config.optim, max_steps=max_steps))
-    assert planned_steps(config, n_samples, world) == {"2": steps, "3": steps}
-
-
-def test_a_resumed_run_has_the_earlier_stages_and_its_last_pts_steps_behind_it():
-    planned = {"2": 160, "3": 160}
-    assert steps_done(planned, None) == {}
-    assert steps_done(planned, {"stage": "2", "step": 30}) == {"2": 30}
-    assert steps_done(planned, {"stage": "3", "step": 7}) == {"2": 160, "3": 7}
 
 
 def test_the_planned_steps_are_the_steps_a_run_takes(manifest, tmp_path: Path):
