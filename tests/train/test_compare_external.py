@@ -19,7 +19,7 @@ from prism.train import compare as cmp
 from prism.train import trajectory_io as tio
 from prism.cli.eval import app
 from tests.cli_errors import assert_only_error_line
-from tests.train.test_cli_eval import trajectories, write_c3vd_clip
+from tests.cli.test_cli_eval import trajectories, write_c3vd_clip
 from tests.train.test_compare_table3 import N_FRAMES, write_eval, write_training_run
 
 runner = CliRunner()

@@ -1,0 +1,3 @@
+"""The command-line tests train and evaluate small networks: torch on one thread, as in tests/train."""
+
+from tests.train.conftest import _one_torch_thread  # noqa: F401  (the autouse fixture, shared)
