@@ -16,10 +16,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator, Mapping
 
-import cv2
 import numpy as np
 
 from prism.pipeline.errors import InputError, PrismError, ShapeError
+from prism.pipeline.image_io import rgb_to_bgr, write_image  # noqa: F401  (re-exported for the writers)
 
 logger = logging.getLogger(__name__)
 
@@ -266,17 +266,6 @@ def write_frames(request: ClipRequest, source: FrameSource, fields: Iterable[str
         write_frame(i, frame)
         if progress is not None:
             progress(1)
-
-
-def write_image(path: Path, image: np.ndarray) -> None:
-    """cv2.imwrite that raises instead of returning False (full disk, bad extension)."""
-    if not cv2.imwrite(str(path), image):
-        raise PrismError(f"{path}: could not write the image")
-
-
-def rgb_to_bgr(rgb: np.ndarray) -> np.ndarray:
-    """OpenCV writes BGR: the channel swap at the boundary, as a contiguous uint8 copy."""
-    return cv2.cvtColor(np.ascontiguousarray(rgb, dtype=np.uint8), cv2.COLOR_RGB2BGR)
 
 
 def relative(path: Path, root: Path) -> str:
