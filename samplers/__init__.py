@@ -2,6 +2,6 @@
 
 `clips` (what sampling reads from the store), `splits` (the video, prism and dataset split
 schemes), `intervals` (one, per-dataset or motion-chosen intervals), `triplets` (the samples
-of one clip), `motion` and `motion_plot` (inter-frame motion statistics), `build` (the whole
-`prism-data sample` as one call).
+of one clip), `motion` (inter-frame motion statistics, plotted by prism.pipeline.plotting),
+`build` (the whole `prism-data sample` as one call).
 """

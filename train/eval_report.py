@@ -4,9 +4,14 @@
     DIR/metrics.md                    the paper-shaped table (a row per clip, then overall)
     DIR/trajectories/<clip>_est.tum   chained estimate (camera-to-world, mm, not aligned)
     DIR/trajectories/<clip>_gt.tum    ground truth; timestamps = stored frame index / fps
-    DIR/depth/<clip>/NNNN.png         predicted depth of every frame, coloured (magma, inverse depth)
-    DIR/depth/<clip>/strip_NNNN.png   RGB | prediction (median-scaled) | ground truth, for a sample
-    DIR/trajectory_<clip>.png         both paths, the estimate Sim(3)-aligned, in an oblique view
+    DIR/depth/<clip>/NNNN.png         predicted depth of every frame after the protocol's scaling
+                                      (median: in mm), coloured pixel for pixel with a colour bar
+                                      (prism.pipeline.plotting's convention: depth, bright = near);
+                                      one scale per clip, from its first batch (prediction and
+                                      ground truth pooled, 2nd-98th percentile)
+    DIR/depth/<clip>/strip_NNNN.png   RGB | prediction (scaled) | ground truth on one scale (that
+                                      frame's 2nd-98th percentile of both), colour bar in mm
+    DIR/trajectory_<clip>.png         both paths, the estimate Sim(3)-aligned, in 3-D, axes in mm
 
 `RunWriter` is fed by `prism.train.evaluate.evaluate` (its `on_batch` and `on_clip` hooks), so
 the pictures are written while the clips stream through and nothing is held per frame.
@@ -21,12 +26,13 @@ import re
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-import cv2
 import numpy as np
 
-from prism.pipeline.errors import InputError
+from prism.pipeline import plotting
 from prism.pipeline.atomic import write_atomic
-from prism.train import metrics, plots, tables, trajectory_io
+from prism.pipeline.errors import InputError
+from prism.pipeline.image_io import rgb_to_bgr, write_image
+from prism.train import metrics, tables, trajectory_io
 from prism.train.evaluate import ClipEvaluation, ClipSpec, EvalResult, FrameBatch
 
 __all__ = ["DEFAULT_STRIPS", "RESULT_FILES", "json_safe", "safe_name", "strip_frames", "RunWriter", "run_markdown",
@@ -83,11 +89,6 @@ def strip_frames(frames: Sequence[int], count: int) -> set[int]:
     return {frames[p] for p in positions}
 
 
-def _imwrite(path: Path, rgb: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), plots.rgb_to_bgr(rgb)):
-        raise InputError(path, "cannot be written")
-
-
 class RunWriter:
     """Writes a run folder while `evaluate` runs (see the module doc).
 
@@ -107,6 +108,7 @@ class RunWriter:
         for name in RESULT_FILES:  # an earlier run's results must not sit beside this run's pictures
             (self.out / name).unlink(missing_ok=True)
         self._strips = {s.clip_id: strip_frames(s.frames, strips) for s in specs}
+        self._limits: dict[str, tuple[float, float] | None] = {}  # one colour scale per clip
         self.files: list[Path] = []
 
     def depth_dir(self, clip_id: str) -> Path:
@@ -115,19 +117,27 @@ class RunWriter:
         return folder
 
     def on_batch(self, batch: FrameBatch, depth: np.ndarray, gt: np.ndarray | None, results: list) -> None:
-        """Coloured depth of every frame; strips for the sampled ones."""
+        """Coloured depth of every frame; strips for the sampled ones. Predictions are shown after
+        the protocol's scaling (`results[i].scale`), in mm, where the frame has one."""
         folder = self.depth_dir(batch.clip_id)
         sampled = self._strips.get(batch.clip_id, set())
+        scales = [r.scale if math.isfinite(r.scale) else math.nan for r in results] or [math.nan] * len(batch)
+        scaled = np.stack([d * s if math.isfinite(s) else d for d, s in zip(depth, scales)])
+        if batch.clip_id not in self._limits:
+            self._limits[batch.clip_id] = plotting.depth_limits(scaled, gt, valid=batch.valid)
         for i, frame in enumerate(batch.frames):
             frame = int(frame)
-            _imwrite(folder / f"{frame:04d}.png", plots.colour_inverse_depth(depth[i], batch.valid))
+            known_scale = math.isfinite(scales[i])
+            unit = "mm" if known_scale else "model units"
+            limits = self._limits[batch.clip_id] if known_scale or gt is None else None
+            picture = plotting.depth_picture(scaled[i], limits, batch.valid, unit=unit)
+            write_image(folder / f"{frame:04d}.png", rgb_to_bgr(picture))
             if frame not in sampled:
                 continue
-            pred = depth[i]
-            if results and math.isfinite(results[i].scale):
-                pred = pred * results[i].scale  # on the ground truth's scale, so the colours compare
-            strip = plots.depth_strip(batch.rgb[i], pred, None if gt is None else gt[i], batch.valid)
-            _imwrite(folder / f"strip_{frame:04d}.png", strip)
+            caption = f"prediction × {scales[i]:.3g}" if known_scale else "prediction (not scaled)"
+            strip = plotting.depth_strip(batch.rgb[i], scaled[i], None if gt is None else gt[i], batch.valid,
+                                         captions=("RGB", caption, "ground truth"), unit=unit)
+            write_image(folder / f"strip_{frame:04d}.png", rgb_to_bgr(strip))
 
     def on_clip(self, clip: ClipEvaluation) -> None:
         """The clip's TUM files and its trajectory picture."""
@@ -149,8 +159,8 @@ class RunWriter:
                     title = f"{clip.clip_id}: estimate Sim(3)-aligned (scale {sim.scale:.3g})"
                 except (metrics.AlignmentError, InputError) as exc:
                     title = f"{clip.clip_id}: estimate not aligned ({exc})"
-        image = plots.trajectory_image(est, gt, title=title, unit="mm", fps=clip.fps)
-        _imwrite(self.out / f"trajectory_{name}.png", image)
+        image = plotting.trajectory_image([("estimate", est)], gt, title=title, unit="mm", fps=clip.fps)
+        write_image(self.out / f"trajectory_{name}.png", rgb_to_bgr(image))
 
     def finish(self, result: EvalResult) -> dict:
         """metrics.md, then metrics.json (the mark of a finished run), each atomically; returns the

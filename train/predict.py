@@ -22,13 +22,15 @@ Output folder:
                               network units, unquantised, for other tools
                               `prism-eval depth --gt GT --pred OUT` reads either, the scale from
                               predict.json (no --png-scale needed).
-    OUT/depth_color/NNNN.png  the same depth coloured (magma on inverse depth), black outside
-                              the valid mask
+    OUT/depth_color/NNNN.png  the same depth coloured pixel for pixel, with a colour bar in the
+                              network's units (prism.pipeline.plotting's convention: depth,
+                              bright = near, grey outside the valid mask); one scale for the
+                              clip, from its first batch (2nd-98th percentile)
     OUT/valid.png             the valid mask (255 = scene)
     OUT/poses_relative.tum    line k (k >= 1): timestamp of frame k, the pose of camera k in
                               camera k-1's frame, P_{k-1}^-1 P_k = inv(T_{k-1 -> k})
     OUT/trajectory.tum        chained camera-to-world poses, starting at identity
-    OUT/video.mp4             RGB | coloured depth, at the stored frame rate
+    OUT/video.mp4             RGB | coloured depth with its colour bar, at the stored frame rate
     OUT/predict.json          what was run on what, and the conventions above
 
 NNNN is the stored frame index (frame order in the clip), timestamps are NNNN / fps.
@@ -47,14 +49,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping, Sequence
 
-import cv2
 import numpy as np
 
 from prism.datasets.source import ClipSource, SourceFrame, SourceInfo, VideoClipSource, make_clip_id, read_rgb
+from prism.pipeline import plotting
 from prism.pipeline.errors import InputError, PrismError
+from prism.pipeline.image_io import rgb_to_bgr, write_image
 from prism.pipeline.store import COMPLETE, Store
 from prism.pipeline.video_writer import VideoWriter  # libx264 CRF 18, else MPEG-4 q 2; odd sides padded
-from prism.train import map_record, plots, trajectory_io
+from prism.train import map_record, trajectory_io
 from prism.train.eval_report import write_json
 from prism.train.evaluate import ClipSpec, Predictor, chain_poses, check_clip_inputs, predict_batches
 
@@ -306,11 +309,6 @@ def open_clip(store: Store, clip_id: str) -> Any:
     return store.clip(clip_id)
 
 
-def _imwrite(path: Path, image: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), image):
-        raise InputError(path, "cannot be written")
-
-
 def predict_store_clip(
     store: Store,
     clip_id: str,
@@ -346,21 +344,23 @@ def predict_store_clip(
         folder.mkdir(parents=True, exist_ok=True)
     valid = clip.read("valid") if clip.has("valid") else None
     if valid is not None:
-        _imwrite(out / "valid.png", (valid > 0).astype(np.uint8) * 255)
+        write_image(out / "valid.png", (valid > 0).astype(np.uint8) * 255)
     video = VideoWriter(out / "video.mp4", fps) if options.video else None
     npy = options.depth_format == "npy"
     relative = []
+    limits = None  # one colour scale for the clip's pictures and video, from its first batch
     try:
         for step in predict_batches(clip, spec, predictor, options.batch_size):
             batch = step.batch
+            limits = limits or plotting.depth_limits(step.depth, valid=batch.valid)
             for i, frame in enumerate(batch.frames):
                 name = f"{int(frame):04d}.png"
                 if npy:
                     np.save(depth_dir / f"{int(frame):04d}.npy", np.asarray(step.depth[i], dtype=np.float32))
                 else:
-                    _imwrite(depth_dir / name, depth_to_png16(step.depth[i], options.max_depth))
-                coloured = plots.colour_inverse_depth(step.depth[i], batch.valid)
-                _imwrite(colour_dir / name, plots.rgb_to_bgr(coloured))
+                    write_image(depth_dir / name, depth_to_png16(step.depth[i], options.max_depth))
+                coloured = plotting.depth_picture(step.depth[i], limits, batch.valid, unit="model units")
+                write_image(colour_dir / name, rgb_to_bgr(coloured))
                 if video is not None:
                     video.write(np.hstack([batch.rgb[i], coloured]))
             relative.append(step.relative)

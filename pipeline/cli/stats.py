@@ -63,7 +63,7 @@ def stats(
     """
     from prism.pipeline.store import Store
     from prism.samplers.motion import MotionOptions, dataset_motion, update_store_motion
-    from prism.samplers.motion_plot import plot_motion
+    from prism.pipeline.plotting import plot_motion
 
     store_path = store or default_store()
     if plot is not None and plot.suffix.lower() != ".png":

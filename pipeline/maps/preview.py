@@ -8,14 +8,17 @@ Layout (BGR PNG)::
     | rgb   | frame   | frame   |     |     one row per array present:
     | edge  | map     | map     |     |     rgb, edge_label, edge, lum, depth
     | lum   | ...     |         |     |
-    | depth | turbo   |         |     |
+    | depth | depth   |         |     |
     +-------+---------+---------+-----+
+    |       [ colour bar of depth, mm ] |     where there is a depth row
+    +-----------------------------------+
 
 Each tile is the stored frame itself (downscaled with INTER_AREA only when a side exceeds
 `max_tile_side`), so the preview shows exactly the arrays training reads. Maps (uint8,
 value / 255) are shown as grey levels, labels (0/1) as white lines, depth (mm, 0 = unknown)
-through the turbo colour map, scaled linearly from the 1st to the 99th percentile of the known
-depths of the frames shown, unknown pixels black.
+in prism.pipeline.plotting's convention (depth, reversed magma: bright = near, unknown grey),
+scaled linearly from the 1st to the 99th percentile of the known depths of the frames shown,
+with a colour bar in mm under the grid.
 """
 
 from __future__ import annotations
@@ -26,7 +29,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from prism.pipeline import plotting
 from prism.pipeline.errors import InputError
+from prism.pipeline.image_io import rgb_to_bgr, write_image
 from prism.pipeline.store import Store
 
 #: Rows in display order; rgb is always there, the others where the clip has them.
@@ -38,6 +43,9 @@ BACKGROUND = (32, 32, 32)
 TEXT = (235, 235, 235)
 FONT = cv2.FONT_HERSHEY_SIMPLEX
 FONT_SCALE = 0.4
+#: Height of the depth colour bar under the grid, pixels.
+BAR_HEIGHT = 64
+BAR_LABEL = "depth (mm); grey = no depth"
 
 
 @dataclass(frozen=True)
@@ -50,6 +58,8 @@ class PreviewLayout:
         rows: the array names shown, one per row.
         tile_size: (height, width) of each tile, pixels.
         size: (height, width) of the whole image.
+        depth_limits: the depth (mm) at the colour map's two ends, None without a depth row.
+        bar_top: first pixel row of the depth colour bar (BAR_HEIGHT tall), None without one.
     """
 
     path: Path
@@ -57,6 +67,8 @@ class PreviewLayout:
     rows: tuple[str, ...]
     tile_size: tuple[int, int]
     size: tuple[int, int]
+    depth_limits: tuple[float, float] | None = None
+    bar_top: int | None = None
 
     def tile_origin(self, row: int, column: int) -> tuple[int, int]:
         """(y, x) of the tile's top-left pixel."""
@@ -73,30 +85,18 @@ def preview_frames(n_stored: int, n_frames: int) -> list[int]:
     return sorted({int(round(i)) for i in np.linspace(0, n_stored - 1, n_frames)})
 
 
-def depth_colours(depth: np.ndarray) -> np.ndarray:
-    """(N, H, W) depth in mm, 0 = unknown -> (N, H, W, 3) uint8 BGR (turbo; unknown black).
-
-    One scale for all frames: the 1st to the 99th percentile of their known depths.
-    """
-    known = depth > 0
-    out = np.zeros((*depth.shape, 3), np.uint8)
-    if not known.any():
-        return out
-    lo, hi = np.percentile(depth[known], [1.0, 99.0])
-    scaled = np.clip((depth - lo) / max(hi - lo, 1e-6), 0.0, 1.0)
-    grey = np.round(scaled * 255.0).astype(np.uint8)
-    for i in range(depth.shape[0]):
-        out[i] = cv2.applyColorMap(grey[i], cv2.COLORMAP_TURBO)
-    out[~known] = 0
-    return out
+def depth_limits(depth: np.ndarray) -> tuple[float, float] | None:
+    """(N, H, W) depth in mm, 0 = unknown -> the scale of all frames: the 1st and 99th
+    percentile of their known depths (None when none is known)."""
+    return plotting.depth_limits(depth, percentiles=(1.0, 99.0))
 
 
-def _tiles(name: str, data: np.ndarray) -> np.ndarray:
+def _tiles(name: str, data: np.ndarray, limits: tuple[float, float] | None) -> np.ndarray:
     """Stored arrays of one row (N, H, W[, 3]) -> BGR uint8 tiles (N, H, W, 3)."""
     if name == "rgb":
-        return np.ascontiguousarray(data[..., ::-1])
+        return rgb_to_bgr(data)
     if name == "depth":
-        return depth_colours(data.astype(np.float32))
+        return rgb_to_bgr(plotting.colour_depth(data.astype(np.float32), limits))
     if name == "edge_label":
         grey = np.where(data > 0, 255, 0).astype(np.uint8)
     else:
@@ -132,8 +132,12 @@ def write_preview(
     scale = min(1.0, max_tile_side / max(height, width))
     tile_size = (max(1, int(round(height * scale))), max(1, int(round(width * scale))))
     th, tw = tile_size
-    size = (HEADER_HEIGHT + GAP + len(rows) * (th + GAP), LABEL_WIDTH + GAP + len(frames) * (tw + GAP))
-    layout = PreviewLayout(Path(out_png), tuple(frames), rows, tile_size, size)
+    depth = clip.read("depth", frames) if "depth" in rows else None
+    limits = depth_limits(depth) if depth is not None else None
+    grid = (HEADER_HEIGHT + GAP + len(rows) * (th + GAP), LABEL_WIDTH + GAP + len(frames) * (tw + GAP))
+    bar_top = grid[0] if limits is not None else None
+    size = (grid[0] + (BAR_HEIGHT if limits is not None else 0), grid[1])
+    layout = PreviewLayout(Path(out_png), tuple(frames), rows, tile_size, size, limits, bar_top)
 
     canvas = np.full((*size, 3), BACKGROUND, np.uint8)
     for c, index in enumerate(frames):
@@ -142,13 +146,16 @@ def write_preview(
     for r, name in enumerate(rows):
         y, _ = layout.tile_origin(r, 0)
         cv2.putText(canvas, name, (4, y + min(th, 2 * HEADER_HEIGHT) // 2 + 4), FONT, FONT_SCALE, TEXT, 1, cv2.LINE_AA)
-        tiles = _tiles(name, clip.read(name, frames))
+        tiles = _tiles(name, depth if name == "depth" else clip.read(name, frames), limits)
         for c, tile in enumerate(tiles):
             ty, tx = layout.tile_origin(r, c)
             canvas[ty : ty + th, tx : tx + tw] = _fit(tile, tile_size)
 
+    if limits is not None:  # labelled in mm, near and far named
+        bar = plotting.colour_bar_image(limits, BAR_LABEL, size[1] - LABEL_WIDTH, BAR_HEIGHT, vertical=False)
+        canvas[bar_top:, :] = 255
+        canvas[bar_top:, LABEL_WIDTH:] = rgb_to_bgr(bar)
     out_png = Path(out_png)
     out_png.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(out_png), canvas):
-        raise InputError(out_png, "cannot write the preview PNG (is the folder writable and the name .png?)")
+    write_image(out_png, canvas)
     return layout

@@ -5,9 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import cv2
+import numpy as np
+import pytest
 from typer.testing import CliRunner
 
+from prism.pipeline import plotting
 from prism.pipeline.cli import app
+from prism.pipeline.maps.preview import BAR_HEIGHT, BAR_LABEL, GAP, HEADER_HEIGHT, LABEL_WIDTH
+from prism.pipeline.store import Store
 from tests.train.fixtures import make_store
 
 
@@ -18,8 +23,18 @@ def test_preview_writes_a_strip_with_a_row_per_array(tmp_path: Path):
                                       "--frames", "3"])
     assert result.exit_code == 0, result.output
     picture = cv2.imread(str(out))
-    # rows rgb, edge, lum, depth of 64-pixel tiles; columns 3 frames
-    assert picture.shape[0] >= 4 * 64 and picture.shape[1] >= 3 * 64
+    # rows rgb, edge, lum, depth of 64-pixel tiles; columns 3 frames; the depth colour bar below
+    layout_height = HEADER_HEIGHT + GAP + 4 * (64 + GAP)
+    assert picture.shape == (layout_height + BAR_HEIGHT, LABEL_WIDTH + GAP + 3 * (64 + GAP), 3)
+    # The bar under the grid is the colour bar of the frames' depth scale, labelled in mm.
+    depth = Store(tmp_path / "s.zarr").clip("clip0").read("depth", [0, 2, 4])
+    limits = plotting.depth_limits(depth, percentiles=(1.0, 99.0))
+    width = picture.shape[1] - LABEL_WIDTH
+    bar = plotting.colour_bar_image(limits, BAR_LABEL, width, BAR_HEIGHT, vertical=False)
+    np.testing.assert_array_equal(picture[layout_height:, LABEL_WIDTH:], bar[..., ::-1])
+    figure = plotting.colour_bar_figure(limits, BAR_LABEL, width, BAR_HEIGHT, vertical=False)
+    (axes,) = figure.axes
+    assert "mm" in axes.get_xlabel() and axes.get_xlim() == pytest.approx(limits)
 
 
 def test_preview_of_a_missing_clip_or_on_a_manifest_is_one_clear_error(tmp_path: Path):

@@ -21,7 +21,7 @@ from prism.samplers.motion import (
     update_store_motion,
     window_starts,
 )
-from prism.samplers.motion_plot import plot_motion
+from prism.pipeline.plotting import PALETTE, plot_motion
 from tests.sampling_stores import moving_texture, write_clip
 
 SPEEDS = {"slow": 0.5, "fast": 2.5}  # pixels per frame
@@ -137,9 +137,10 @@ def test_plot_shows_one_line_per_dataset(texture_store: Path, tmp_path: Path):
     path = plot_motion(summary, tmp_path / "plots" / "motion.png", target=5.0)
     image = cv2.imread(str(path))
     assert image.shape == (540, 900, 3)
-    # The first two palette colours (BGR) are drawn: one line each.
-    for colour in ((178, 114, 0), (0, 94, 213)):
-        assert np.all(image == colour, axis=-1).sum() > 100
+    # The first two palette colours are drawn: one line each.
+    for colour in PALETTE[:2]:
+        bgr = [int(colour[i:i + 2], 16) for i in (5, 3, 1)]
+        assert np.all(image == bgr, axis=-1).sum() > 100, colour
     with pytest.raises(Exception, match="PNG"):
         plot_motion(summary, tmp_path / "motion.jpg")
 

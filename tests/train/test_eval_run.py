@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from prism.pipeline import plotting
 from prism.pipeline.errors import InputError, plural
 from prism.pipeline.maps import classical
 from prism.pipeline.store import Store
@@ -31,6 +32,7 @@ from tests.cli_errors import assert_only_error_line as assert_one_error_line
 
 runner = CliRunner()
 N_FRAMES = 6
+BAR = plotting.BAR_WIDTH  # the colour bar beside each coloured depth frame
 
 
 def invoke(*args):
@@ -126,11 +128,11 @@ def test_run_writes_coloured_depth_for_every_frame_strips_and_trajectory_picture
         frames = sorted(p.name for p in folder.glob("[0-9]*.png"))
         assert frames == [f"{i:04d}.png" for i in range(N_FRAMES)]
         image = cv2.imread(str(folder / "0000.png"), cv2.IMREAD_UNCHANGED)
-        assert image.shape == (SIZE, SIZE, 3) and image.dtype == np.uint8
+        assert image.shape == (SIZE, SIZE + BAR, 3) and image.dtype == np.uint8  # the frame, then its colour bar
         strips = sorted(p.name for p in folder.glob("strip_*.png"))
         assert strips == ["strip_0000.png", "strip_0002.png", "strip_0005.png"]  # 3 spread over 6 frames
         strip = cv2.imread(str(folder / strips[0]))
-        assert strip.shape[1] == 3 * SIZE and strip.shape[0] > SIZE
+        assert strip.shape[1] > 3 * plotting.MIN_ROW_PX and strip.shape[0] > plotting.MIN_ROW_PX
         picture = cv2.imread(str(out / f"trajectory_{clip_id}.png"))
         assert picture.shape == (540, 720, 3)
 
@@ -170,7 +172,7 @@ def check_predict_folder(out: Path, n: int, side: int) -> dict:
     depth = cv2.imread(str(out / "depth" / names[0]), cv2.IMREAD_UNCHANGED)
     assert depth.dtype == np.uint16 and depth.shape == (side, side)
     colour = cv2.imread(str(out / "depth_color" / names[0]))
-    assert colour.shape == (side, side, 3)
+    assert colour.shape == (side, side + BAR, 3)  # the frame, then its colour bar
     trajectory = trajectory_io.read_tum(out / "trajectory.tum")
     assert len(trajectory) == n
     np.testing.assert_allclose(trajectory.poses[0], np.eye(4), atol=1e-9)
@@ -180,7 +182,7 @@ def check_predict_folder(out: Path, n: int, side: int) -> dict:
     np.testing.assert_allclose(trajectory.poses[1], relative.poses[0], atol=1e-6)
     with av.open(str(out / "video.mp4")) as container:
         frames = [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
-    assert len(frames) == n and frames[0].shape == (side, 2 * side, 3)
+    assert len(frames) == n and frames[0].shape == (side, 2 * side + BAR, 3)
     return info
 
 

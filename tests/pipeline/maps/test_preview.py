@@ -5,10 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 import cv2
+import matplotlib
 import numpy as np
 import pytest
+from matplotlib.colors import Normalize
 
-from prism.pipeline.maps.preview import GAP, HEADER_HEIGHT, LABEL_WIDTH, preview_frames, write_preview
+from prism.pipeline import plotting
+from prism.pipeline.maps.preview import BAR_HEIGHT, GAP, HEADER_HEIGHT, LABEL_WIDTH, preview_frames, write_preview
 from prism.pipeline.store import Store, StoreError
 
 H, W, N = 24, 32, 10
@@ -46,8 +49,9 @@ def test_preview_rows_show_the_stored_arrays_of_evenly_spaced_frames(tmp_path: P
     out = tmp_path / "out" / "preview.png"
     layout = write_preview(path, "clip0", out, n_frames=4)
     image = cv2.imread(str(out), cv2.IMREAD_COLOR)
-    assert image.shape == (HEADER_HEIGHT + GAP + 4 * (H + GAP), LABEL_WIDTH + GAP + 4 * (W + GAP), 3)
-    assert layout.size == image.shape[:2]
+    grid = HEADER_HEIGHT + GAP + 4 * (H + GAP)
+    assert image.shape == (grid + BAR_HEIGHT, LABEL_WIDTH + GAP + 4 * (W + GAP), 3)
+    assert layout.size == image.shape[:2] and layout.bar_top == grid
     assert layout.rows == ("rgb", "edge", "lum", "depth")
     assert layout.frames == (0, 3, 6, 9)
 
@@ -59,14 +63,21 @@ def test_preview_rows_show_the_stored_arrays_of_evenly_spaced_frames(tmp_path: P
             np.testing.assert_array_equal(block, np.repeat(clip.read(name, index)[..., None], 3, axis=-1))
         depth = clip.read("depth", index)
         block = _block(image, layout, 3, c)
-        assert not block[depth == 0].any()  # unknown depth is black
-    # The colour scale is shared: near and far known depths get the turbo map's two ends.
+        assert (block[depth == 0] == plotting.UNKNOWN_RGB[::-1]).all()  # unknown depth is grey
+    # One scale for the frames shown (1st-99th percentile): a known depth gets the colour
+    # matplotlib's depth colour map gives it, the near end bright.
     shown = clip.read("depth", list(layout.frames))
     lo, hi = np.percentile(shown[shown > 0], [1, 99])
-    turbo = cv2.applyColorMap(np.array([[0, 255]], np.uint8), cv2.COLORMAP_TURBO)[0]
-    block, depth = _block(image, layout, 3, 0), shown[0]
-    np.testing.assert_array_equal(block[(depth > 0) & (depth <= lo)][0], turbo[0])
-    np.testing.assert_array_equal(block[depth >= hi][0], turbo[1])
+    assert layout.depth_limits == pytest.approx((lo, hi))
+    cmap = matplotlib.colormaps[plotting.DEPTH_CMAP]
+    block, depth = _block(image, layout, 3, 1), shown[1]
+    y, x = np.argwhere(depth > 0)[7]
+    expected = cmap(Normalize(lo, hi, clip=True)(depth[y, x]), bytes=True)[:3]
+    np.testing.assert_array_equal(block[y, x], expected[::-1])
+    np.testing.assert_array_equal(block[(depth > 0) & (depth <= lo)][0], cmap(0.0, bytes=True)[2::-1])
+    # Under the grid, the colour bar: dark ink (ticks, label) on white, and the map's colours.
+    bar = image[layout.bar_top:, LABEL_WIDTH:]
+    assert (bar.min(axis=-1) > 240).mean() > 0.3 and (bar.max(axis=-1) < 90).sum() > 30
     # The label margin and header hold text, not frames.
     assert image[:HEADER_HEIGHT, LABEL_WIDTH:].max() > 100 and image[HEADER_HEIGHT:, :LABEL_WIDTH].max() > 100
 
