@@ -5,10 +5,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import cv2
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
 from prism.manifests.schema import load_manifest
+from prism.pipeline import plotting
 from prism.pipeline.cli import app
 from prism.pipeline.store import Store
 from tests.sampling_stores import make_store, moving_texture, write_clip
@@ -86,6 +89,33 @@ def test_stats_stores_prints_and_plots_motion(tmp_path: Path):
     doc = json.loads(runner.invoke(app, args + ["--json"]).output)
     assert doc["clips"]["slow"]["motion"]["intervals"]["10"]["median"] == pytest.approx(5, rel=0.05)
     assert doc["datasets"]["fast"]["1"]["median"] == pytest.approx(2, rel=0.05)
+
+
+def test_stats_plot_draws_the_lost_intervals_hollow_where_the_figure_puts_them(tmp_path: Path):
+    store = Store(tmp_path / "s.zarr", mode="a")
+    frames, valid = moving_texture(24, 6.0)  # 6 px a frame in a 96 px field: pixels leave by k=10
+    write_clip(store, "quick", frames=frames, valid=valid, dataset="quick")
+    args = ["stats", "--store", str(tmp_path / "s.zarr"), "--pairs", "2"]
+    result = runner.invoke(app, args + ["--plot", str(tmp_path / "motion.png")])
+    assert result.exit_code == 0, result.output
+    assert "lost*" in next(line for line in result.output.splitlines() if line.startswith("[quick]"))
+    summary = {d: {int(k): v for k, v in per_k.items()}
+               for d, per_k in json.loads(runner.invoke(app, args + ["--json"]).output)["datasets"].items()}
+    lost_ks = sorted(k for k, v in summary["quick"].items() if v["median"] is None)
+    assert lost_ks and min(lost_ks) <= 10
+    figure = plotting.motion_figure(summary)
+    figure.canvas.draw()
+    (axes,) = [a for a in figure.axes if a.lines]
+    markers = [line for line in axes.lines if line.get_gid() == "lost"]
+    assert sorted(int(line.get_xdata()[0]) for line in markers) == lost_ks
+    assert {line.get_markerfacecolor() for line in markers} == {"none"} and axes.get_title()
+    image = cv2.imread(str(tmp_path / "motion.png"))[..., ::-1].astype(int)
+    blue = np.array([int(plotting.PALETTE[0][i:i + 2], 16) for i in (1, 3, 5)])
+    for line in markers:  # the ring is drawn in the dataset's colour, white inside
+        x, y = axes.transData.transform((line.get_xdata()[0], line.get_ydata()[0]))
+        row, column = int(round(image.shape[0] - y)), int(round(x))  # display y runs upwards
+        patch = image[row - 8:row + 9, column - 8:column + 9]
+        assert (np.abs(patch - blue).max(axis=-1) < 40).sum() > 5 and (patch.min(axis=-1) > 230).any()
 
 
 def test_stats_on_a_missing_store_or_with_a_bad_plot_name_is_a_clear_error(tmp_path: Path):
