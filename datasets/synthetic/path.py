@@ -1,11 +1,14 @@
 """Camera paths through the procedural colon.
 
-The camera moves forward along the centreline with a lateral offset that wanders slowly
-(a fraction of the local radius), looks down the lumen (at the centreline ~25 mm ahead)
-with a small extra yaw/pitch wobble, and rolls slowly about its optical axis. The path is
-a fixed 3D curve sampled at equal arc length, so consecutive camera centres are exactly
-`speed_mm_per_frame` apart (to < 0.01%): slow like C3VD (~0.3-1 mm/frame) or fast like
-Hyper-Kvasir (~3-6 mm/frame).
+The camera moves along the centreline with a lateral offset that wanders slowly (a fraction
+of the local radius), looks down the lumen (at the centreline ~25 mm ahead) with a small
+extra yaw/pitch wobble, and rolls slowly about its optical axis. The path is a fixed 3D
+curve; without a style it is sampled at equal arc length, so consecutive camera centres are
+exactly `speed_mm_per_frame` apart (to < 0.01%), e.g. fast like Hyper-Kvasir (~3-6 mm/frame).
+With a `PathStyle` (path_style.py, which says where each figure comes from) the camera moves
+like C3VD's: a varying speed of 0.1-0.7 mm a frame with frame-to-frame jitter, pauses, a
+withdrawal (it backs up along the same curve, still looking ahead, and comes forward again),
+gentler wobble and roll, and a start where the colon turns by the heading change asked for.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from prism.datasets.synthetic.path_style import PathStyle, heading_start, signed_steps
 from prism.datasets.synthetic.scene import ColonScene, _series, _smooth_series
 from prism.pipeline.errors import InputError
 
@@ -34,7 +38,8 @@ class CameraPath:
     Attributes:
         poses: (N, 4, 4) float64 camera-to-world, mm (camera frame x right, y down, z forward).
         s_mm: (N,) float64 arc length of the centreline point each camera is beside, mm.
-        speed_mm_per_frame: distance between consecutive camera centres, mm.
+        speed_mm_per_frame: mean distance between consecutive camera centres, mm (every one
+            of them without a style).
         seed: the seed the path was drawn with.
     """
 
@@ -70,7 +75,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 def make_path(scene: ColonScene, n_frames: int, speed_mm_per_frame: float, seed: int, *,
-              wobble: float = 1.0, roll: float = 1.0) -> CameraPath:
+              wobble: float = 1.0, roll: float = 1.0, style: PathStyle | None = None) -> CameraPath:
     """Draw a camera path of `n_frames` poses through `scene`.
 
     Args:
@@ -81,9 +86,12 @@ def make_path(scene: ColonScene, n_frames: int, speed_mm_per_frame: float, seed:
         wobble: scale of the lateral offset and of the yaw/pitch wobble (0: on the centreline,
             looking ahead).
         roll: scale of the roll about the optical axis (0: no roll).
+        style: how the camera moves (None: at one constant speed). Its wobble and roll
+            multiply `wobble` and `roll`.
 
     Returns:
-        CameraPath whose consecutive camera centres are `speed_mm_per_frame` apart.
+        CameraPath whose consecutive camera centres are `speed_mm_per_frame` apart (on
+        average, with a style).
     """
     if isinstance(n_frames, bool) or not isinstance(n_frames, (int, np.integer)) or n_frames < 1:
         raise InputError("n_frames", f"expected a positive integer, got {n_frames!r}")
@@ -104,8 +112,18 @@ def make_path(scene: ColonScene, n_frames: int, speed_mm_per_frame: float, seed:
         )
     rng = np.random.default_rng([int(seed), 0xCA3])
     speed = float(speed_mm_per_frame)
-    path_len = (n_frames - 1) * speed
     s_begin = PATH_START_MM + rng.uniform(0.0, 5.0)
+    if style is None:
+        target = np.arange(n_frames) * speed  # arc length along the path of each camera, mm
+    else:
+        # Its own generator: an unstyled path's draws stay those of earlier versions.
+        motion = np.random.default_rng([int(seed), 0xCA3, 1])
+        target = np.concatenate([[0.0], np.cumsum(signed_steps(motion, int(n_frames), speed, style))])
+        target -= target.min()
+        wobble, roll = wobble * style.wobble, roll * style.roll
+        if style.heading_deg is not None:
+            s_begin = _start_for_heading(scene, float(target.max()), style.heading_deg, motion)
+    path_len = float(target.max())
     # Offsets toward the inside of a bend shorten the path by at most kappa * offset (< 10%).
     s_end = min(s_begin + 1.1 * path_len + 1.0, scene.s_max - VIEW_AHEAD_MM)
     step = min(0.1, max(speed / 8.0, 0.01))
@@ -136,7 +154,6 @@ def make_path(scene: ColonScene, n_frames: int, speed_mm_per_frame: float, seed:
     arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(curve, axis=0), axis=-1))])
     if arc[-1] < path_len:
         raise InputError("speed_mm_per_frame", f"path of {path_len:.1f} mm does not fit the scene")
-    target = np.arange(n_frames) * speed
     sig_k = np.interp(target, arc, sig)
     pos = np.stack([np.interp(target, arc, curve[:, k]) for k in range(3)], axis=-1)
 
@@ -159,5 +176,20 @@ def make_path(scene: ColonScene, n_frames: int, speed_mm_per_frame: float, seed:
     poses[:, :3, 3] = pos
     poses[:, 3, 3] = 1.0
     logger.debug("path seed %d: %d frames, %.2f mm/frame, s %.1f-%.1f mm", seed, n_frames, speed,
-                 sig_k[0], sig_k[-1])
+                 sig_k.min(), sig_k.max())
     return CameraPath(poses=poses, s_mm=sig_k, speed_mm_per_frame=speed, seed=int(seed))
+
+
+def _start_for_heading(scene: ColonScene, extent_mm: float, heading_deg: float, rng: np.random.Generator) -> float:
+    """Arc length to start a path of `extent_mm` at so the centreline turns by ~`heading_deg` over it.
+
+    The camera looks at the centreline `LOOK_AHEAD_MM` ahead, so its heading follows the
+    tangent about half that far ahead of where it is.
+    """
+    last = scene.s_max - VIEW_AHEAD_MM - 1.1 * extent_mm - 1.0
+    starts = np.arange(PATH_START_MM, max(last, PATH_START_MM) + 1e-9, 1.0)
+    lead = 0.5 * LOOK_AHEAD_MM
+    _, t0, _, _ = scene.centreline(starts + lead)
+    _, t1, _, _ = scene.centreline(starts + lead + extent_mm)
+    turn = np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", t0, t1), -1.0, 1.0)))
+    return heading_start(turn, starts, heading_deg, rng)

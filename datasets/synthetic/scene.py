@@ -382,18 +382,72 @@ def _window_max(values: np.ndarray, half: int) -> np.ndarray:
     return -_window_min(-values, half)
 
 
-def make_scene(seed: int, length_mm: float = 1500.0) -> ColonScene:
+@dataclass(frozen=True)
+class _Bend:
+    """A smooth turn of the centreline's graph over z: its slope grows from 0 to tan(angle)
+    along `direction` as the smoothstep 3x^2 - 2x^3 of x = (z - z0) / length."""
+
+    angle: float  # rad
+    z0: float  # mm
+    length: float  # mm
+    direction: tuple[float, float]
+
+    @property
+    def peak_curvature(self) -> float:
+        """Largest curvature of the bend alone, 1/mm: max over x of tan S'(x) / length / (1 + (tan S(x))^2)^1.5."""
+        return _bend_peak(math.tan(self.angle)) / self.length if self.angle > 0 else 0.0
+
+    def offset(self, z: np.ndarray, deriv: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """(x, y) displacement of the centreline at heights z (mm), or its derivative in z."""
+        x = np.clip((np.asarray(z, dtype=np.float64) - self.z0) / self.length, 0.0, None)
+        inside = np.minimum(x, 1.0)
+        if deriv == 0:  # the integral of the smoothstep, times the length
+            v = self.length * (inside**3 - inside**4 / 2.0 + np.maximum(x - 1.0, 0.0))
+        else:
+            v = 3.0 * inside**2 - 2.0 * inside**3
+        v = math.tan(self.angle) * v
+        return self.direction[0] * v, self.direction[1] * v
+
+
+def _bend_peak(g: float) -> float:
+    """Peak curvature of a smoothstep bend of slope g = tan(angle) and unit length."""
+    x = np.linspace(0.0, 1.0, 2001)
+    s = 3.0 * x**2 - 2.0 * x**3
+    return float((g * 6.0 * x * (1.0 - x) / (1.0 + (g * s) ** 2) ** 1.5).max())
+
+
+def _bend(seed: int, bend_deg: float) -> _Bend:
+    """The bend of `make_scene(seed, bend_deg=...)`: its own generator, so that the scene's other
+    draws are those of a scene without one. Its length makes its peak curvature MAX_CURVATURE,
+    and the sways of a bent colon are capped at half of it: curvature stays below
+    1.5 MAX_CURVATURE (rho kappa < 0.6, tube coordinates still unique; `gamma` follows it)."""
+    angle = math.radians(bend_deg)
+    if angle <= 0:
+        return _Bend(0.0, 0.0, 1.0, (0.0, 0.0))
+    rng = np.random.default_rng([seed, 0xBE4D])
+    length = _bend_peak(math.tan(angle)) / MAX_CURVATURE
+    az = rng.uniform(0, 2 * np.pi)
+    return _Bend(angle, rng.uniform(150.0, 450.0 - length), length, (math.cos(az), math.sin(az)))
+
+
+def make_scene(seed: int, length_mm: float = 1500.0, *, bend_deg: float = 0.0) -> ColonScene:
     """Build the procedural colon for `seed` (deterministic: same seed, same scene).
 
     Args:
         seed: any non-negative integer.
         length_mm: centreline length, mm; a camera path needs its own length plus ~150 mm
             of view ahead and 40 mm behind (`make_path` checks).
+        bend_deg: one smooth bend of this many degrees (0 to 80) somewhere in the first
+            150-450 mm, like the sigmoid's or a flexure's (`_bend`); 0 (the default) gives
+            exactly the scene of earlier versions.
     """
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InputError("seed", f"expected a non-negative integer, got {seed!r}")
     if not (isinstance(length_mm, (int, float)) and math.isfinite(length_mm) and length_mm >= 200):
         raise InputError("length_mm", f"expected a length of at least 200 mm, got {length_mm!r}")
+    if not (isinstance(bend_deg, (int, float)) and 0.0 <= bend_deg <= 80.0):
+        raise InputError("bend_deg", f"expected a bend of 0 to 80 degrees, got {bend_deg!r}")
+    bend = _bend(int(seed), float(bend_deg))
     rng = np.random.default_rng([int(seed), 0x5C0])
     ds = DS_MM
 
@@ -402,17 +456,20 @@ def make_scene(seed: int, length_mm: float = 1500.0) -> ColonScene:
     cy_coef = _smooth_series(rng, 4, 90.0, 400.0)
     sway = rng.uniform(15.0, 45.0)
     curv = sway * np.hypot((cx_coef[0] * cx_coef[1] ** 2).sum(), (cy_coef[0] * cy_coef[1] ** 2).sum())
-    sway *= min(1.0, MAX_CURVATURE / curv)
+    # A bent colon's sways are gentler (`_bend`): their bound and the bend's peak add.
+    sway *= min(1.0, (MAX_CURVATURE if bend.angle == 0 else 0.5 * MAX_CURVATURE) / curv)
     zmax = length_mm + 10.0
     uu = np.arange(0.0, zmax, 0.25)
-    dx = sway * _series(cx_coef, uu, 1)
-    dy = sway * _series(cy_coef, uu, 1)
+    dx = sway * _series(cx_coef, uu, 1) + bend.offset(uu, 1)[0]
+    dy = sway * _series(cy_coef, uu, 1) + bend.offset(uu, 1)[1]
     speed = np.sqrt(1.0 + dx * dx + dy * dy)
     arc = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1]) * 0.25)])
     s_grid = np.arange(0.0, min(length_mm, arc[-1]) + 1e-9, ds)
     u_at = np.interp(s_grid, arc, uu)
-    centre = np.stack([sway * _series(cx_coef, u_at), sway * _series(cy_coef, u_at), u_at], axis=-1)
-    tangent = np.stack([sway * _series(cx_coef, u_at, 1), sway * _series(cy_coef, u_at, 1),
+    bx, by = bend.offset(u_at)
+    bdx, bdy = bend.offset(u_at, 1)
+    centre = np.stack([sway * _series(cx_coef, u_at) + bx, sway * _series(cy_coef, u_at) + by, u_at], axis=-1)
+    tangent = np.stack([sway * _series(cx_coef, u_at, 1) + bdx, sway * _series(cy_coef, u_at, 1) + bdy,
                         np.ones_like(u_at)], axis=-1)
     tangent /= np.linalg.norm(tangent, axis=-1, keepdims=True)
     n = len(s_grid)

@@ -24,13 +24,16 @@ def synth(
                                show_default=False),
     clips: int = typer.Option(3, "--clips", metavar="N", help="Number of clips (sequences, videos)."),
     frames: int = typer.Option(None, "--frames", metavar="F", show_default=False,
-                               help="Frames per clip (default: 60; 40 for segcol, the length of its clips)."),
+                               help="Frames per clip (default: c3vd each sequence's real length clamped to "
+                                    "250-800, e.g. cecum_t1_a 276; endomapper 300; hyperkvasir 60; segcol 40, "
+                                    "the length of its clips)."),
     size: str = typer.Option(None, "--size", metavar="WxH", show_default=False,
                              help="Frame size in pixels (default: hyperkvasir 720x576, c3vd 675x540 = half the "
                                   "real 1350x1080, segcol 640x480, endomapper 720x540)."),
     speed: float = typer.Option(None, "--speed", metavar="MM_PER_FRAME", show_default=False, callback=finite,
-                                help="Mean camera speed, mm per frame (default: hyperkvasir 4, c3vd 0.5, "
-                                     "segcol 2, endomapper 0.5)."),
+                                help="Mean camera speed, mm per frame (default: hyperkvasir 4, c3vd 0.2 like the "
+                                     "real cecum_t1_a, segcol 2, endomapper 0.2). c3vd and endomapper cameras "
+                                     "vary it (0.1-0.7), pause, back up once and turn 5-60 degrees."),
     seed: int = typer.Option(0, "--seed", metavar="S", help="Same seed and options, same files."),
     workers: int = typer.Option(0, "--workers", metavar="N",
                                 help="Processes rendering frames (0: one per CPU core); the files are the same "

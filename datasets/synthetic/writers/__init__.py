@@ -73,15 +73,17 @@ def plan_clips(layout: str, clips: int, frames: int | None = None, size: tuple[i
                speed: float | None = None, seed: int = 0) -> list:
     """The clips `write_dataset` writes for these options, each with its `request` to render.
 
-    None for frames, size or speed means the layout's default (see `layout_spec`).
+    None for frames, size or speed means the layout's default (see `layout_spec`); for C3VD,
+    frames=None gives each sequence its real length (`c3vd.frames_of`).
     """
     module = _module(layout)
     spec = module.SPEC
-    frames = spec.default_frames if frames is None else frames
-    check_counts(clips, frames, seed)
+    if frames is None and not getattr(module, "FRAMES_PER_SEQUENCE", False):
+        frames = spec.default_frames
+    check_counts(clips, spec.default_frames if frames is None else frames, seed)
     size = check_size(spec.default_size if size is None else size, even=spec.video)
     speed = check_speed(spec.default_speed if speed is None else speed)
-    return module.plan(int(clips), int(frames), size, speed, int(seed))
+    return module.plan(int(clips), None if frames is None else int(frames), size, speed, int(seed))
 
 
 def write_dataset(layout: str, out: str | os.PathLike, clips: int, frames: int | None = None,
@@ -98,7 +100,7 @@ def write_dataset(layout: str, out: str | os.PathLike, clips: int, frames: int |
             complete: a run stopped early (Ctrl-C, an error) leaves `out` as it was, so the same
             command can simply be run again.
         clips: number of clips (>= 1).
-        frames: frames per clip (>= 1); None = the layout's default.
+        frames: frames per clip (>= 1); None = the layout's default (C3VD: each sequence's real length).
         size: (width, height) of the written frames, pixels; None = the layout's default.
         speed: mean camera speed, mm per frame; None = the layout's default.
         seed: the same seed (and options) gives the same files, byte for byte.

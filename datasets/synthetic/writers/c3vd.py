@@ -12,7 +12,13 @@ OUT/<seq>/
 
 Sequence names are the real ones (`cecum_t1_a` ...), in an order that puts a training, a test
 and a validation sequence of the paper's split among the first clips, so that a small
-synthetic C3VD already exercises every split. Frames render through C3VD's omnidirectional
+synthetic C3VD already exercises every split. The camera moves like C3VD's
+(`path_style.clip_style`: 0.1-0.7 mm a frame, 0.2 on average like cecum_t1_a, pauses, a
+withdrawal, roll); the first clip turns ~8 degrees like the real cecum_t1_a, the second
+(`cecum_t4_b`, a test sequence) 30-45 (aimed at 50) through a bend of the colon, the third ~20. Without
+`--frames`, each sequence has its real frame count clamped to 250-800 (cecum_t1_a 276,
+cecum_t4_b 425, cecum_t4_a 465, ...). The synthetic colon has no anatomy: a name is a label
+for the split, not a segment. Frames render through C3VD's omnidirectional
 model (`C3VD_CAMERA`) rescaled to the written size; the default is 675x540, half the real
 1350x1080, because the full size renders four times slower and nothing downstream needs it
 (ingest resizes to 288). Depth beyond the format's 100 mm range is written as 65535, the
@@ -32,6 +38,7 @@ from typing import TextIO
 import numpy as np
 
 from prism.datasets.c3vd import split_of  # the paper's split (prism.manifests.splits)
+from prism.datasets.synthetic.path_style import clip_style
 from prism.datasets.synthetic.writers.common import (
     ClipRequest,
     FrameSource,
@@ -53,8 +60,8 @@ logger = logging.getLogger(__name__)
 SPEC = LayoutSpec(
     name="c3vd",
     default_size=(675, 540),
-    default_speed=0.5,  # slow, steady robot-held phantom motion
-    default_frames=60,
+    default_speed=0.2,  # mean step of the real cecum_t1_a (54.7 mm over 275 steps)
+    default_frames=250,  # the least; `frames_of` gives each sequence its own real length
     fps=30000 / 1001,
     field="octagon",
     video=False,
@@ -74,6 +81,25 @@ SEQUENCES = (
 )
 
 
+#: Real frame counts (`../shared/reference/datasets.md`), clamped to REAL_LENGTHS when no
+#: --frames is given: real-length sequences, within the 200-800 of most of the release.
+FRAME_COUNTS = {
+    "cecum_t1_a": 276, "cecum_t1_b": 765, "cecum_t2_a": 370, "cecum_t2_b": 1142, "cecum_t2_c": 595,
+    "cecum_t3_a": 730, "cecum_t4_a": 465, "cecum_t4_b": 425, "desc_t4_a": 148, "sigmoid_t1_a": 700,
+    "sigmoid_t2_a": 514, "sigmoid_t3_a": 613, "sigmoid_t3_b": 536, "trans_t1_a": 61, "trans_t1_b": 700,
+    "trans_t2_a": 194, "trans_t2_b": 103, "trans_t2_c": 235, "trans_t3_a": 250, "trans_t3_b": 214,
+    "trans_t4_a": 382, "trans_t4_b": 597,
+}
+REAL_LENGTHS = (250, 800)
+#: `plan_clips` passes frames=None through: each sequence then gets `frames_of(name)`.
+FRAMES_PER_SEQUENCE = True
+
+
+def frames_of(sequence: str) -> int:
+    """Frames of a synthetic `sequence` written without --frames: its real count, clamped to REAL_LENGTHS."""
+    return int(min(max(FRAME_COUNTS[sequence], REAL_LENGTHS[0]), REAL_LENGTHS[1]))
+
+
 @dataclass(frozen=True)
 class C3VDClip:
     """One planned sequence: its render request and folder name."""
@@ -88,13 +114,17 @@ def camera(size: tuple[int, int]) -> Omnidirectional:
     return C3VD_CAMERA.scaled(w / C3VD_CAMERA.width, h / C3VD_CAMERA.height)
 
 
-def plan(clips: int, frames: int, size: tuple[int, int], speed: float, seed: int) -> list[C3VDClip]:
-    """The sequences `write` would write, with everything needed to render them again."""
+def plan(clips: int, frames: int | None, size: tuple[int, int], speed: float, seed: int) -> list[C3VDClip]:
+    """The sequences `write` would write, with everything needed to render them again.
+
+    frames: per sequence; None = each sequence's real length (`frames_of`).
+    """
     if clips > len(SEQUENCES):
         raise InputError("--clips", f"C3VD has {len(SEQUENCES)} sequence names; asked for {clips} clips")
     cam = camera(size)
-    return [C3VDClip(ClipRequest(SPEC.name, i, SEQUENCES[i], clip_seed(seed, i), frames, speed, cam, SPEC.field),
-                     SEQUENCES[i]) for i in range(clips)]
+    return [C3VDClip(ClipRequest(SPEC.name, i, name, clip_seed(seed, i), frames_of(name) if frames is None else frames,
+                                 speed, cam, SPEC.field, clip_style(i, seed)), name)
+            for i, name in enumerate(SEQUENCES[:clips])]
 
 
 def targets(planned: list[C3VDClip]) -> list[str]:

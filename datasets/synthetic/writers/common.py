@@ -68,6 +68,7 @@ class ClipRequest:
         speed_mm_per_frame: mean forward speed of the camera, mm per frame.
         camera: the camera model the clip is rendered through (pixels of the written frame).
         field: the scope's field of view, "circle" | "octagon" | "none".
+        path_style: how the camera moves (`path_style.PathStyle`; None: at one constant speed).
     """
 
     layout: str
@@ -78,6 +79,7 @@ class ClipRequest:
     speed_mm_per_frame: float
     camera: Any
     field: str
+    path_style: Any = None
 
     @property
     def size(self) -> tuple[int, int]:
@@ -147,8 +149,9 @@ def scene_and_path(request: ClipRequest):
 
     # The default colon is long enough for most clips; longer paths get a longer colon.
     length = max(DEFAULT_COLON_MM, required_length_mm(request.n_frames, request.speed_mm_per_frame))
-    scene = make_scene(request.seed, length_mm=length)
-    return scene, make_path(scene, request.n_frames, request.speed_mm_per_frame, request.seed)
+    style = request.path_style
+    scene = make_scene(request.seed, length_mm=length, bend_deg=style.bend_deg if style is not None else 0.0)
+    return scene, make_path(scene, request.n_frames, request.speed_mm_per_frame, request.seed, style=style)
 
 
 def render_clip(request: ClipRequest) -> Iterator[Any]:

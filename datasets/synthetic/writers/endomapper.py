@@ -15,6 +15,8 @@ Calibrations: calibu's rig XML with camera type `calibu_fu_fv_u0_v0_kb4` and
 fisheye. The real files describe the 1440x1080 videos they ship with; these describe the
 written video size (default 720x540, half the real one): the calibration at 1440x1080
 rescaled with the pixel-centre convention, and `<width>`/`<height>` say which size it is.
+The camera moves like C3VD's (`path_style.clip_style`: speed, pauses, a withdrawal, roll,
+turns of about 8, 30-45 and 20 degrees for the first three clips, then 5-60).
 Clips alternate between two endoscopes with the published calibrations of Endoscope_03
 (ORB-SLAM3's EndoMapper settings) and Endoscope_01, so an ingest must pick the right file.
 """
@@ -26,6 +28,7 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
+from prism.datasets.synthetic.path_style import clip_style
 from prism.datasets.synthetic.writers.common import (
     ClipRequest,
     FrameSource,
@@ -44,8 +47,8 @@ logger = logging.getLogger(__name__)
 SPEC = LayoutSpec(
     name="endomapper",
     default_size=(720, 540),
-    default_speed=0.5,
-    default_frames=60,
+    default_speed=0.2,  # C3VD's (path_style.py): 10 mm/s at 50 fps, a slow withdrawal
+    default_frames=300,  # 6 s; C3VD-like lengths (200-800 frames)
     fps=50.0,
     field="circle",
     video=True,
@@ -95,7 +98,7 @@ def plan(clips: int, frames: int, size: tuple[int, int], speed: float, seed: int
         endoscope = _CLIP_ENDOSCOPES[i % len(_CLIP_ENDOSCOPES)]
         name = f"Seq_{i + 1:03d}"
         request = ClipRequest(SPEC.name, i, name, clip_seed(seed, i), frames, speed,
-                              endoscope_camera(endoscope, size), SPEC.field)
+                              endoscope_camera(endoscope, size), SPEC.field, clip_style(i, seed))
         out.append(EndoMapperClip(request, name, endoscope))
     return out
 
