@@ -3,8 +3,11 @@
 Why: ingest writes one chunk per frame inside shards of tens of frames. Through
 `array[a:b] = stack`, Zarr encodes each chunk as an asyncio task handed to a thread pool and
 then assembles the shard; on a small machine that machinery costs more CPU than the
-compression itself (measured at 288x288 RGB: about 0.9 ms per frame through Zarr, 0.35 ms
-of it lz4). For the one layout the store uses, the shard file is simple: the chunks' encoded
+compression itself. Measured by `bench/shard_writer.py` (288x288, 256 frames an array, shards
+of 32, 2-core VM): colour (raw) 0.08-0.09 ms of CPU a frame against 0.26-0.37 through Zarr,
+depth (float32, lz4) 0.23-0.27 against 0.56-0.63, a map (uint8, lz4) 0.06-0.08 against
+0.36-0.45: 2.9-3.5x less CPU for the three together, the same files. For the one layout the
+store uses, the shard file is simple: the chunks' encoded
 bytes one after another (in chunk order, which for a grid of (n, 1, 1, ...) chunks is the
 frame order), then the index (little-endian uint64 (offset, length) per chunk, 2**64 - 1 for
 a missing chunk) and its crc32c. `ShardFiles` writes exactly that, with the array's own
@@ -12,8 +15,12 @@ Blosc codec or, for an array stored uncompressed (chunks of plain bytes), the fr
 themselves, atomically (temporary file, then rename) as Zarr's local store does.
 
 It is used only when the array's metadata is the layout above (`ShardFiles.for_array` returns
-None otherwise, and the caller writes through Zarr); tests compare its files with Zarr's.
-Array metadata (shape, resizing) is still written by Zarr.
+None otherwise, and the caller writes through Zarr). Array metadata (the length) is written by
+`zarr_metadata`. What keeps it right: zarr is pinned in pyproject.toml to the minor release
+these files were checked against, and `tests/pipeline/test_store_is_zarr.py` writes every
+kind of array the store holds both ways (full and partial shards, chunks of fill value,
+shards never written, arrays with no chunk) and compares the files byte for byte and what
+Zarr's own reader makes of them.
 """
 
 from __future__ import annotations

@@ -2,15 +2,18 @@
 
 Why: a clip's small arrays (the valid mask, frame_index, poses) are written once each when
 the clip is finished. Through Zarr, each is two trips through its event loop and thread pool
-(creating the array, then writing it): ~6 ms of CPU for a few kilobytes, three times a clip,
-which for SegCol's 40-frame clips is a tenth of their ingest. The files are simple: the
+(creating the array, then writing it): measured by `bench/shard_writer.py` (a 288x288 mask,
+256 frame indices and poses, 2-core VM), 7.6-9.7 ms of CPU for the three against 2.1-2.6 ms
+written directly (3.3-3.7x), a clip's fixed cost that shows on short clips (when first
+measured, the ingest of 16 clips of 50 frames took 12% less time). The files are simple: the
 array's `zarr.json`, and one chunk holding the array's little-endian bytes through its Blosc
 codec (none when every value is the fill value, as Zarr skips empty chunks).
 
 The metadata comes from Zarr itself: one array made in memory per (rank, dtype, codec) gives
 the template, whose shape is then set; `write_whole_array` writes directly only for the layout
 it knows and returns False otherwise, and the caller writes through Zarr. Tests compare the
-files with Zarr's.
+files with Zarr's (`tests/pipeline/test_small_arrays.py`, and a whole clip in
+`test_store_is_zarr.py`), against the zarr release pinned in pyproject.toml.
 """
 
 from __future__ import annotations

@@ -1,11 +1,15 @@
 """Zarr v3 metadata documents (`zarr.json`) written directly, byte for byte as Zarr writes them.
 
 Why: at the end of a clip, Zarr rewrites each frame array's `zarr.json` to set its length and
-the group's to set its attributes, each a trip through its event loop and thread pool (~2 ms
-of CPU apiece, several a clip). The documents come from Zarr's own metadata objects (only the
-shape or the attributes replaced), serialised by Zarr, and are written atomically (temporary
-file, then rename), as Zarr's local store writes them; a reader sees the old document or the
-new one, never a mix. Tests compare the files with Zarr's.
+the group's to set its attributes, each a trip through its event loop and thread pool, several
+a clip. Measured by `bench/shard_writer.py` (2-core VM): a length 0.3-0.6 ms of CPU against
+0.7-0.9 ms for `array.resize`; the final attributes and status in one write 0.25-0.44 ms
+against 1.0-2.6 ms for Zarr's two (`update_attributes`, then the status). The documents come
+from Zarr's own metadata objects (only the shape or the attributes replaced), serialised by
+Zarr, and are written atomically (temporary file, then rename), as Zarr's local store writes
+them; a reader sees the old document or the new one, never a mix. Tests compare the files with
+Zarr's (`tests/pipeline/test_zarr_metadata.py`, and a whole clip in `test_store_is_zarr.py`),
+against the zarr release pinned in pyproject.toml.
 """
 
 from __future__ import annotations
