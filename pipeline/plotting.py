@@ -377,8 +377,9 @@ def trajectory_figure(
         title: the figure's title. unit: the positions' length unit.
         fps: frames per second, to state the paths' duration (None: in frames).
         size: (width, height) in pixels.
-        elevation_deg, azimuth_deg: the view's tilt, and its turn away from looking square
-            at the ground truth's (else the first estimate's) main horizontal direction.
+        elevation_deg, azimuth_deg: the view's tilt, and its turn away from looking square at
+            the ground truth's (else the first estimate's) start-to-end direction; the world
+            axis along which the paths spread least is drawn upright.
     Returns:
         The Figure: a 3-D axes with a line per series (gid "series"), start (o) and end (s) markers.
     """
@@ -400,15 +401,21 @@ def trajectory_figure(
     everything = np.concatenate([p for _, p in series] + ([gt] if gt is not None else []))
     lo, hi = everything.min(0), everything.max(0)
     span = float(np.max(hi - lo)) or 1.0
-    spans = np.maximum(hi - lo, 0.08 * span)  # a flat path keeps a visible third axis
+    spans = np.maximum(hi - lo, 0.25 * span)  # a flat path keeps a readable third axis
     centre = 0.5 * (lo + hi)
     for setter, c, s in zip((axes.set_xlim, axes.set_ylim, axes.set_zlim), centre, spans):
         setter(c - 0.55 * s, c + 0.55 * s)
-    axes.set_box_aspect(tuple(spans), zoom=0.9)
+    # The axis of least spread stands upright, so the path spreads across the picture; the
+    # view looks square at the path's start-to-end direction, then turns by azimuth_deg.
+    vertical = int(np.argmin(hi - lo))
+    a, b = (vertical + 1) % 3, (vertical + 2) % 3  # matplotlib's horizontal axes for that vertical
+    axes.set_box_aspect((spans[a], spans[b], spans[vertical]), zoom=0.9)  # in the view's axis order
     reference = gt if gt is not None else series[0][1]
     direction = reference[-1] - reference[0]
-    heading = math.degrees(math.atan2(direction[1], direction[0])) if np.hypot(*direction[:2]) > 0 else 0.0
-    axes.view_init(elev=elevation_deg, azim=heading - 90.0 + azimuth_deg)
+    heading = math.degrees(math.atan2(direction[b], direction[a])) if np.hypot(direction[a], direction[b]) > 0 else 0.0
+    axes.view_init(elev=elevation_deg, azim=heading - 90.0 + azimuth_deg, vertical_axis="xyz"[vertical])
+    for axis in (axes.xaxis, axes.yaxis, axes.zaxis):
+        axis.set_major_locator(matplotlib.ticker.MaxNLocator(5))
     for name, set_label in zip("xyz", (axes.set_xlabel, axes.set_ylabel, axes.set_zlabel)):
         set_label(f"{name} ({unit})")
     axes.tick_params(labelsize=8)
