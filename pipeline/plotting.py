@@ -217,7 +217,10 @@ def depth_strip_figure(
         captions: titles of the panels. unit: the depth unit on the colour bar.
         row_px: panel height in pixels (at least MIN_ROW_PX; frames are enlarged, nearest pixel).
     Returns:
-        The Figure: its image axes share one Normalize, from `depth_limits(pred, gt)`.
+        The Figure: RGB, prediction and ground truth share one Normalize, from
+        `depth_limits(pred, gt)`. When the prediction spans less than a third of that scale,
+        a fourth panel shows it on its own scale (`depth_limits(pred)`) with its own colour
+        bar, so the structure of a low-contrast prediction still shows.
     """
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3:
@@ -227,34 +230,47 @@ def depth_strip_figure(
         if array is not None and np.shape(array) != (height, width):
             raise ShapeError(name, f"({height}, {width})", np.shape(array))
     limits = depth_limits(pred, gt, valid=valid) or (0.0, 1.0)
-    norm = Normalize(*limits)
+    own = depth_limits(pred, valid=valid)
+    # A prediction of small spread (short training) keeps its structure visible in one more
+    # panel on its own scale; the shared scale stays the one to compare with the ground truth.
+    zoom = gt is not None and own is not None and (own[1] - own[0]) < (limits[1] - limits[0]) / 3
     cmap = matplotlib.colormaps[DEPTH_CMAP].with_extremes(bad=np.array(UNKNOWN_RGB) / 255.0)
-    panels: list[Any] = [rgb.astype(np.uint8), pred] + ([gt] if gt is not None else [])
     row_px = max(int(row_px), MIN_ROW_PX)
     panel_w = max(1, int(round(row_px * width / height)))
     top, bottom, side, gap, bar_w = 30, 6, 6, 6, 110
-    fig_w = side + len(panels) * panel_w + (len(panels) - 1) * gap + bar_w
+    shared = [rgb.astype(np.uint8), pred] + ([gt] if gt is not None else [])
+    n_panels = len(shared) + zoom
+    fig_w = side + n_panels * panel_w + (len(shared) - 1) * gap + (1 + zoom) * bar_w
     fig_h = top + row_px + bottom
     fig = figure(fig_w, fig_h)
-    image = None
-    for i, (panel, caption) in enumerate(zip(panels, captions)):
-        x = side + i * (panel_w + gap)
+
+    def panel(x: float, data: np.ndarray, caption: str, norm: Normalize | None) -> Any:
         axes = fig.add_axes((x / fig_w, bottom / fig_h, panel_w / fig_w, row_px / fig_h))
         axes.set_axis_off()
         axes.set_title(caption, fontsize=10)
-        if i == 0:
-            axes.imshow(panel, interpolation="nearest", aspect="auto")
-            continue
-        depth = np.asarray(panel, dtype=np.float64)
+        if norm is None:
+            return axes.imshow(data, interpolation="nearest", aspect="auto")
+        depth = np.asarray(data, dtype=np.float64)
         masked = np.ma.masked_array(depth, mask=~_known(depth, valid))
-        image = axes.imshow(masked, cmap=cmap, norm=norm, interpolation="nearest", aspect="auto")
-    x = fig_w - bar_w + 12
-    cax = fig.add_axes((x / fig_w, bottom / fig_h + 0.08, 14 / fig_w, row_px / fig_h - 0.16))
-    cax.set_label("<colorbar>")
-    bar = fig.colorbar(image, cax=cax)
-    bar.set_label(f"{depth_label(unit)}; grey = no depth", fontsize=9)
-    cax.text(0.5, -0.02, "near", transform=cax.transAxes, ha="center", va="top", fontsize=8)
-    cax.text(0.5, 1.02, "far", transform=cax.transAxes, ha="center", va="bottom", fontsize=8)
+        return axes.imshow(masked, cmap=cmap, norm=norm, interpolation="nearest", aspect="auto")
+
+    def colour_bar(x: float, image: Any, label: str) -> None:
+        cax = fig.add_axes(((x + 12) / fig_w, bottom / fig_h + 0.08, 14 / fig_w, row_px / fig_h - 0.16))
+        cax.set_label("<colorbar>")
+        fig.colorbar(image, cax=cax).set_label(label, fontsize=9)
+        cax.text(0.5, -0.02, "near", transform=cax.transAxes, ha="center", va="top", fontsize=8)
+        cax.text(0.5, 1.02, "far", transform=cax.transAxes, ha="center", va="bottom", fontsize=8)
+
+    norm = Normalize(*limits)
+    x = side
+    for i, (data, caption) in enumerate(zip(shared, captions)):
+        image = panel(x, data, caption, None if i == 0 else norm)
+        x += panel_w + (gap if i < len(shared) - 1 else 0)
+    colour_bar(x, image, f"{depth_label(unit)}; grey = no depth")
+    if zoom:
+        x += bar_w
+        image = panel(x, pred, f"{captions[1]}, own scale", Normalize(*own))
+        colour_bar(x + panel_w, image, f"{depth_label(unit)}, prediction only")
     return fig
 
 

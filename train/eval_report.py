@@ -7,10 +7,11 @@
     DIR/depth/<clip>/NNNN.png         predicted depth of every frame after the protocol's scaling
                                       (median: in mm), coloured pixel for pixel with a colour bar
                                       (prism.pipeline.plotting's convention: depth, bright = near);
-                                      one scale per clip, from its first batch (prediction and
-                                      ground truth pooled, 2nd-98th percentile)
+                                      one scale per clip, from its first batch (the scaled
+                                      prediction's 2nd-98th percentile)
     DIR/depth/<clip>/strip_NNNN.png   RGB | prediction (scaled) | ground truth on one scale (that
-                                      frame's 2nd-98th percentile of both), colour bar in mm
+                                      frame's 2nd-98th percentile of both), colour bar in mm; a
+                                      prediction spanning under a third of it also on its own scale
     DIR/trajectory_<clip>.png         both paths, the estimate Sim(3)-aligned, in 3-D, axes in mm
 
 `RunWriter` is fed by `prism.train.evaluate.evaluate` (its `on_batch` and `on_clip` hooks), so
@@ -123,8 +124,8 @@ class RunWriter:
         sampled = self._strips.get(batch.clip_id, set())
         scales = [r.scale if math.isfinite(r.scale) else math.nan for r in results] or [math.nan] * len(batch)
         scaled = np.stack([d * s if math.isfinite(s) else d for d, s in zip(depth, scales)])
-        if batch.clip_id not in self._limits:
-            self._limits[batch.clip_id] = plotting.depth_limits(scaled, gt, valid=batch.valid)
+        if batch.clip_id not in self._limits:  # the prediction's own range, so its structure shows
+            self._limits[batch.clip_id] = plotting.depth_limits(scaled, valid=batch.valid)
         for i, frame in enumerate(batch.frames):
             frame = int(frame)
             known_scale = math.isfinite(scales[i])

@@ -111,13 +111,30 @@ def test_strip_rows_are_at_least_288_px_and_a_known_depth_shows_the_colour_maps_
         np.testing.assert_allclose(strip[row, int(x)], cmap_rgb(depth, limits), atol=2)
 
 
-def test_strip_of_a_flat_prediction_is_scaled_on_both_maps_and_bad_shapes_are_refused():
+def test_strip_of_a_low_contrast_prediction_adds_it_on_its_own_scale_so_its_structure_shows():
     rgb, _, gt = strip_inputs()
     gt = np.linspace(5.0, 95.0, gt.size).reshape(gt.shape)
     pred = 50.0 + 0.05 * (gt - 50.0)  # spread 4.5 mm against 90 for the ground truth
     lo, hi = plotting.depth_limits(pred, gt)
     assert lo > 5.0 and hi < 95.0  # percentiles of both, not the ground truth's full range
+    fig = plotting.depth_strip_figure(rgb, pred, gt)
+    shown = [a for a in fig.axes if a.images]
+    assert [a.get_title() for a in shown] == ["RGB", "prediction", "ground truth", "prediction, own scale"]
+    shared, own = shown[1].images[0].norm, shown[3].images[0].norm
+    assert (shared.vmin, shared.vmax) == (shown[2].images[0].norm.vmin, shown[2].images[0].norm.vmax)
+    assert (own.vmin, own.vmax) == pytest.approx(plotting.depth_limits(pred))
+    assert len(colour_bars(fig)) == 2 and all("mm" in bar.get_ylabel() for bar in colour_bars(fig))
+    strip = plotting.to_rgb(fig)
+
+    def colours(axes) -> int:  # distinct colours down the middle column of a panel
+        x0, y0, x1, y1 = axes.get_window_extent().extents
+        column = strip[int(strip.shape[0] - y1) + 2:int(strip.shape[0] - y0) - 2, int((x0 + x1) / 2)]
+        return len(np.unique(column, axis=0))
+
+    assert colours(shown[3]) >= 40 and colours(shown[3]) > 3 * colours(shown[1])  # 48 rows of structure
+    # Without ground truth, or when the prediction spans the scale, no extra panel.
     assert len([a for a in plotting.depth_strip_figure(rgb, pred).axes if a.images]) == 2
+    assert len([a for a in plotting.depth_strip_figure(rgb, gt * 1.1, gt).axes if a.images]) == 3
     with pytest.raises(ShapeError):
         plotting.depth_strip_figure(rgb, gt[:10], gt)
 
