@@ -11,7 +11,10 @@ Layout (the public release)::
 BBPS (Boston Bowel Preparation Scale) comes from `video-labels.csv`: the category (`BBPS 0-1`
 or `BBPS 2-3`) is `Finding 1` or, for a few videos, `Finding 2`; the exact score, when given,
 is `Detailed description of finding` (`BBPS 0` .. `BBPS 3`). A video missing from the CSV takes
-its category from its folder (`BBPS-2-3`), without a score, and the enumeration says so.
+its category from its folder (`BBPS-2-3`), without a score, and the enumeration says so. The
+file is read as a table (`read_label_table`, pandas: cells by column name, whole columns parsed
+at once); a row whose cells do not line up with the header is an error naming the line, since
+its labels would come from the wrong columns.
 
 The `--bbps` filter: a category filter (`2-3`, `0-1`, `0-3`) keeps videos of those
 categories; an exact-score filter (`2`, `3`, `2,3`, `1-2`) keeps only videos whose score is
@@ -24,7 +27,6 @@ the full frame, so the ingest's crop (centre or auto) sees exactly that lens.
 
 from __future__ import annotations
 
-import csv
 import logging
 import re
 from dataclasses import dataclass, field
@@ -46,8 +48,9 @@ COL_DESCRIPTION = "Detailed description of finding"
 COL_FINDING_2 = "Finding 2"
 REQUIRED_COLUMNS = (COL_VIDEO, COL_FINDING_1, COL_DESCRIPTION, COL_FINDING_2)
 
-_CATEGORY_TEXT = re.compile(r"\s*BBPS\s*([0-3])\s*-\s*([0-3])\s*", re.I)
-_SCORE_TEXT = re.compile(r"\s*BBPS\s*([0-3])\s*", re.I)
+# Whole cells (pandas' extract searches: anchored at both ends).
+_CATEGORY_TEXT = re.compile(r"^\s*BBPS\s*([0-3])\s*-\s*([0-3])\s*\Z", re.I)
+_SCORE_TEXT = re.compile(r"^\s*BBPS\s*([0-3])\s*\Z", re.I)
 _FOLDER = re.compile(r"BBPS[-_ ]?([0-3])[-_ ]([0-3])", re.I)
 
 
@@ -69,12 +72,57 @@ class BBPS:
         return {"category": self.category, "score": self.score, "source": self.source}
 
 
-def _category_of(text: str) -> str | None:
-    m = _CATEGORY_TEXT.fullmatch(text or "")
-    if not m:
-        return None
-    category = f"{m.group(1)}-{m.group(2)}"
-    return category if category in CATEGORIES else None
+def read_label_table(path: str | Path):
+    """`video-labels.csv` as a pandas DataFrame of strings: one row per video row, header names
+    and cells stripped of spaces, an empty or missing cell "" (the index: data rows from 0, so
+    row i is on line i + 2 of a file without blank lines).
+
+    Raises:
+        InputError: the file is unreadable, not one cell per column, or lacks a required column.
+    """
+    import io
+    import warnings
+
+    import pandas as pd
+
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(path, f"cannot read the label file ({exc})") from None
+
+    def read(text: str):
+        # pandas drops the extra cells of a first row longer than the header with only a warning
+        # (and takes a column as the index without index_col=False): a row whose cells are
+        # shifted must be an error, not labels read from the wrong columns.
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", pd.errors.ParserWarning)
+            return pd.read_csv(io.StringIO(text), dtype=str, keep_default_na=False, index_col=False)
+
+    # The header first, on its own line: it names the columns, whatever the rows below hold.
+    try:
+        header = [str(c).strip() for c in read(text.split("\n", 1)[0]).columns]
+    except pd.errors.EmptyDataError:
+        header = []
+    missing = [c for c in REQUIRED_COLUMNS if c not in header]
+    if missing:
+        raise InputError(path, f"missing column(s) {missing}; expected a header with {list(REQUIRED_COLUMNS)}")
+    expected = "expected comma-separated rows of one cell per header column (a cell holding a comma quoted)"
+    try:
+        table = read(text)
+    except pd.errors.ParserWarning:
+        raise InputError(path, f"the first row has more cells than the header; {expected}") from None
+    except pd.errors.ParserError as exc:  # "Error tokenizing data. C error: Expected 7 fields in line 3, saw 8"
+        raise InputError(path, f"not a table of rows under its header ({str(exc).strip()}); {expected}") from None
+    table.columns = header
+    return table.fillna("").apply(lambda column: column.str.strip())
+
+
+def _categories(cells):
+    """A column of label cells -> the BBPS category each names ("0-1", "2-3"), else NaN."""
+    found = cells.str.extract(_CATEGORY_TEXT)
+    category = found[0] + "-" + found[1]
+    return category.where(category.isin(CATEGORIES))
 
 
 def read_labels(path: str | Path) -> dict[str, BBPS]:
@@ -84,43 +132,34 @@ def read_labels(path: str | Path) -> dict[str, BBPS]:
         path: the label file (comma separated, header row, CRLF or LF line ends).
 
     Returns:
-        {video uuid: BBPS} for rows whose Finding 1 or Finding 2 is a BBPS category.
+        {video uuid: BBPS} for rows whose Finding 1 or Finding 2 is a BBPS category. A score
+        outside its category is ignored, and a video labelled twice keeps its first label
+        (each with a warning naming the line).
 
     Raises:
-        InputError: the file is unreadable or lacks a required column.
+        InputError: the file is unreadable, malformed or lacks a required column (`read_label_table`).
     """
+    import pandas as pd
+
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(path, f"cannot read the label file ({exc})") from None
-    reader = csv.DictReader(text.splitlines())
-    header = [h.strip() for h in (reader.fieldnames or [])]
-    missing = [c for c in REQUIRED_COLUMNS if c not in header]
-    if missing:
-        raise InputError(path, f"missing column(s) {missing}; expected a header with {list(REQUIRED_COLUMNS)}")
+    table = read_label_table(path)
+    # Finding 1 names the category; for a few videos (a landmark first) Finding 2 does.
+    category = _categories(table[COL_FINDING_1]).fillna(_categories(table[COL_FINDING_2]))
+    rows = pd.DataFrame({"video": table[COL_VIDEO], "category": category,
+                         "score": pd.to_numeric(table[COL_DESCRIPTION].str.extract(_SCORE_TEXT)[0])})
+    rows = rows[(rows["video"] != "") & rows["category"].notna()]
+    low, high = rows["category"].str[0].astype(int), rows["category"].str[2].astype(int)
+    outside = rows["score"].notna() & ~rows["score"].between(low, high)
+    for line, row in rows[outside].iterrows():
+        log.warning("%s line %d: video %s has score BBPS %d outside its category BBPS %s; score ignored",
+                    path, line + 2, row["video"], row["score"], row["category"])
+    labelled = [(row.Index, row.video, BBPS(row.category, None if pd.isna(row.score) else int(row.score), "labels"))
+                for row in rows.assign(score=rows["score"].mask(outside)).itertuples()]
     labels: dict[str, BBPS] = {}
-    for line_no, raw in enumerate(reader, start=2):
-        row = {(k or "").strip(): (v or "").strip() for k, v in raw.items() if k is not None}
-        video = row.get(COL_VIDEO, "")
-        if not video:
-            continue
-        category = _category_of(row.get(COL_FINDING_1, "")) or _category_of(row.get(COL_FINDING_2, ""))
-        if category is None:
-            continue
-        score = None
-        m = _SCORE_TEXT.fullmatch(row.get(COL_DESCRIPTION, ""))
-        if m:
-            score = int(m.group(1))
-            low, high = (int(s) for s in category.split("-"))
-            if not low <= score <= high:
-                log.warning("%s line %d: video %s has score BBPS %d outside its category BBPS %s; score ignored",
-                            path, line_no, video, score, category)
-                score = None
-        if video in labels and labels[video] != BBPS(category, score, "labels"):
-            log.warning("%s line %d: video %s labelled twice; keeping the first label", path, line_no, video)
-            continue
-        labels[video] = BBPS(category, score, "labels")
+    for line, video, label in labelled:
+        if video in labels and labels[video] != label:
+            log.warning("%s line %d: video %s labelled twice; keeping the first label", path, line + 2, video)
+        labels.setdefault(video, label)
     return labels
 
 

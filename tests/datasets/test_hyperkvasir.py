@@ -13,6 +13,7 @@ from prism.datasets.hyperkvasir import (
     entries_from,
     folder_category,
     parse_bbps_filter,
+    read_label_table,
     read_labels,
     read_video_ids,
     select,
@@ -107,6 +108,59 @@ def test_score_outside_its_category_is_ignored(tmp_path):
     assert read_labels(path)["abc"] == BBPS("0-1", None, "labels")
 
 
+HEADER = "Video file,Organ,Finding 1,Classification 1,Detailed description of finding,Finding 2,Classification 2"
+
+
+def test_repeated_videos_keep_their_first_label_and_each_oddity_names_its_line(tmp_path, caplog):
+    path = tmp_path / "video-labels.csv"
+    path.write_text("\ufeff" + HEADER.replace("Organ", " Organ ") + "\r\n"
+                    "abc,Lower GI,BBPS 2-3,Quality of mucosal views,BBPS 2,,\r\n"
+                    "abc,Lower GI,BBPS 2-3,Quality of mucosal views,BBPS 2,,\r\n"      # the same again: silent
+                    "abc,Lower GI,BBPS 0-1,Quality of mucosal views,,,\r\n"            # another label: line 4
+                    "  def , Lower GI , bbps 0 - 1 ,Quality, BBPS 1 ,,\r\n"            # spaces, lower case
+                    "ghi,Lower GI,cecum,Anatomical landmarks,,BBPS 2-3,Quality\r\n"     # the category in Finding 2
+                    ",Lower GI,BBPS 2-3,Quality,,,\r\n"                                # no video id: skipped
+                    "xyz,Lower GI,BBPS 0-1,Quality,BBPS 3,,\r\n"                       # score outside: line 8
+                    "short,Lower GI,BBPS 2-3\r\n"                                      # missing cells are empty
+                    "polyp,Lower GI,polyps,Pathological findings,BBPS 2,,\r\n")        # no BBPS category
+    with caplog.at_level("WARNING", logger="prism.datasets.hyperkvasir"):
+        labels = read_labels(path)
+    assert labels == {"abc": BBPS("2-3", 2, "labels"), "def": BBPS("0-1", 1, "labels"),
+                      "ghi": BBPS("2-3", None, "labels"), "xyz": BBPS("0-1", None, "labels"),
+                      "short": BBPS("2-3", None, "labels")}
+    assert sorted(r.getMessage().replace(f"{path} ", "") for r in caplog.records) == [
+        "line 4: video abc labelled twice; keeping the first label",
+        "line 8: video xyz has score BBPS 3 outside its category BBPS 0-1; score ignored"]
+
+
+@pytest.mark.parametrize("rows, message", [
+    ("abc,Lower GI,BBPS 2-3,Quality,BBPS 2,,\ndef,Lower GI,BBPS 2-3,Quality,BBPS 2,,,shifted\n",
+     r"video-labels.csv: not a table of rows under its header \(.*Expected 7 fields in line 3, saw 8\); "
+     r"expected comma-separated rows of one cell per header column"),
+    ("abc,Lower GI,BBPS 2-3,Quality,BBPS 2,,,shifted\n",
+     r"video-labels.csv: the first row has more cells than the header; expected comma-separated rows"),
+    ('abc,Lower GI,"BBPS 2-3,Quality,BBPS 2,,\n', r"video-labels.csv: not a table of rows under its header"),
+])
+def test_a_row_of_shifted_cells_is_an_error_naming_the_file(tmp_path, rows, message):
+    # Read by the column names, a stray comma would label a video from the wrong column.
+    path = tmp_path / "video-labels.csv"
+    path.write_text(HEADER + "\n" + rows)
+    with pytest.raises(InputError, match=message):
+        read_labels(path)
+
+
+def test_empty_or_unreadable_label_files_are_clear_errors(tmp_path):
+    path = tmp_path / "video-labels.csv"
+    path.write_text("")
+    with pytest.raises(InputError, match=r"video-labels.csv: missing column\(s\) \['Video file', 'Finding 1'"):
+        read_labels(path)
+    path.write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(InputError, match="video-labels.csv: cannot read the label file"):
+        read_labels(path)
+    path.write_text(HEADER + "\r\n")
+    assert read_labels(path) == {}
+
+
 def test_folder_category_reads_the_release_folder_names():
     assert folder_category(Path("x/quality-of-mucosal-view/BBPS-2-3/a.avi")) == "2-3"
     assert folder_category(Path("x/quality-of-mucosal-view/bbps-0-1/a.avi")) == "0-1"
@@ -127,6 +181,16 @@ def _real_entries(shared_data):
         pytest.skip("real label file absent")
     labels = read_labels(path)
     return labels, [VideoEntry(uuid, None, label) for uuid, label in sorted(labels.items())]
+
+
+def test_real_label_file_reads_as_a_table_of_374_videos(shared_data):
+    path = shared_data / "hyperkvasir" / "video-labels.csv"
+    if not path.is_file():
+        pytest.skip("real label file absent")
+    table = read_label_table(path)
+    assert table.shape == (374, 7) and list(table.columns) == HEADER.split(",")
+    assert table["Video file"].is_unique and not any((table[c] != table[c].str.strip()).any() for c in table)
+    assert (table["Finding 1"].str.startswith("BBPS") | table["Finding 2"].str.startswith("BBPS")).sum() == 66
 
 
 def test_real_label_file_bbps_rows_match_the_published_counts(shared_data):
