@@ -24,6 +24,7 @@ BENCHMARKS = {
     "synth": ("synth.py", "synthetic renderer and layout writers"),
     "ingest": ("ingest.py", "ingest CPU vs a one-thread decode floor, --workers scaling, the reference preparation"),
     "maps": ("maps.py", "maps stage vs bare extractor calls"),
+    "shard_writer": ("shard_writer.py", "the store's direct Zarr writers vs Zarr's API, files compared byte for byte"),
     "train_step": ("train_step.py", "training step and loader vs a Monodepth2-style loader"),
     "learning": ("learning.py", "learning check: depth and ATE improve; interval finding"),
     "sweep": ("sweep.py", "sweep check: a Table 3 subset x 3 seeds, differences against the spread over seeds"),
