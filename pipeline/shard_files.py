@@ -85,7 +85,7 @@ def _codec_layout(array: zarr.Array, for_writing: bool = True):
         return None
     if dtype.byteorder not in ("=", "|", "<") or dtype.hasobject:
         return None
-    config = array._async_array.config
+    config = array.config  # public from zarr 3.1.6 (before: a private attribute of its AsyncArray)
     if config.order != "C" or (for_writing and not config.write_empty_chunks):
         return None
     return compressor
