@@ -3,13 +3,18 @@
 Two experiments, each with the real commands (in this process), into one work folder:
 
 1. Learning: a Hyper-Kvasir-like training set (fast motion) is ingested, mapped and sampled at
-   interval 1; the prism preset trains stage 2 and stage 3; the C3VD-like test set is
-   evaluated with the C3VD protocol for the networks before training (init.pt) and after.
-   Targets: depth abs_rel at least 30% lower than the initial networks', and a lower ATE.
+   interval 1; the prism preset trains stage 2 and stage 3; the C3VD-like test set (the test
+   split's sequence cecum_t4_b at its real length, 425 frames turning 30-45 degrees, with
+   pauses and a withdrawal: datasets/synthetic/path_style.py) is evaluated with the C3VD
+   protocol for the untrained networks (init.pt), stage 2 alone (stage2.pt) and stage 2 + 3
+   (stage3.pt), side by side. Targets: depth abs_rel after stage 2 at least 30% lower than
+   the untrained networks'; stage 3 leaves depth as it is (DepthNet frozen) and, the paper's
+   headline in kind, lowers ATE against stage 2 alone. Writes eval/compare.md and
+   eval/trajectory_stages_<clip>.png (the three estimates against the ground truth).
 2. The paper's interval finding, in kind: on slow-motion clips (C3VD-like, 0.25 mm/frame),
    the baseline trained at interval 10 beats the same training at interval 1.
 
-    OMP_NUM_THREADS=1 python bench/learning.py       # both parts, about 30 minutes on 2 CPU cores
+    OMP_NUM_THREADS=1 python bench/learning.py       # both parts, about 45 minutes on 2 CPU cores
     OMP_NUM_THREADS=1 python bench/learning.py --parts intervals   # the interval experiment alone (13 min)
 """
 
@@ -22,6 +27,10 @@ import time
 from pathlib import Path
 
 from prism.pipeline.demo import _run
+from prism.train.stage_trajectories import most_curved_clip, write_stage_picture
+
+#: What the learning part scores: (label, checkpoint of the prism run).
+STAGES = (("untrained", "init.pt"), ("stage 2", "stage2.pt"), ("stage 2 + 3", "stage3.pt"))
 
 
 def _overall(metrics_file: Path) -> dict:
@@ -47,8 +56,11 @@ def _prepare(work: Path, size: int, quick: bool, slow_speed: float, parts: set[s
         _run("prism-data", ["synth", "hyperkvasir", str(raw / "hyperkvasir"), "--clips", str(hk_clips),
                             "--frames", str(hk_frames), "--size", "288x240", "--seed", "11"])
         datasets.append(("hyperkvasir", "hyperkvasir", ["--bbps", "0-3"]))
-    _run("prism-data", ["synth", "c3vd", str(raw / "c3vd"), "--clips", "3", "--frames", "40" if quick else "60",
-                        "--size", "338x270", "--seed", "12"])
+    # Two sequences at their real lengths (276 and 425 frames): cecum_t1_a (a training name, only
+    # ingested) and cecum_t4_b of the test split, the curved one; a quarter of C3VD's 675x540 is
+    # still well above the stored size.
+    _run("prism-data", ["synth", "c3vd", str(raw / "c3vd"), "--clips", "2", *(["--frames", "40"] if quick else []),
+                        "--size", "169x135", "--seed", "12"])
     if "intervals" in parts:
         _run("prism-data", ["synth", "endomapper", str(raw / "slow"), "--clips", str(slow_clips), "--frames",
                             str(slow_frames), "--size", "288x216", "--speed", str(slow_speed), "--seed", "13"])
@@ -64,22 +76,28 @@ def _prepare(work: Path, size: int, quick: bool, slow_speed: float, parts: set[s
     for k in (1, 10) if "intervals" in parts else ():
         _run("prism-data", ["sample", "--store", store, "--dataset", "endomapper", "--interval", str(k),
                             "--split", "all", "--modalities", "rgb", "--out", str(manifests / f"slow_k{k}.json")])
-    _run("prism-data", ["sample", "--store", store, "--dataset", "c3vd", "--kind", "sequence", "--split", "all",
+    _run("prism-data", ["sample", "--store", store, "--dataset", "c3vd", "--kind", "sequence", "--split", "test",
                         "--out", str(manifests / "test.json")])
 
 
-def _train_and_eval(work: Path, name: str, manifest: str, preset: str, size: int, steps: int, checkpoint: str) -> dict:
+def _train_and_eval(work: Path, name: str, manifest: str, preset: str, size: int, steps: int,
+                    checkpoints: tuple[tuple[str, str], ...]) -> dict:
+    """Train `preset` on `manifest`, then score each (label, checkpoint) on the test set: {label: metrics}."""
     run = work / "runs" / name
     _run("prism-train", ["--manifest", manifest, "--preset", preset, "--size", str(size), "--batch-size", "8",
                          "--device", "cpu", "--workers", "0", "--seed", "0", "--log-every", "10",
                          "--max-steps", str(steps), "--epochs", "1000", "--save-init", "--out", str(run)])
     results = {}
-    for label, ckpt in (("initial", "init.pt"), ("trained", checkpoint)):
-        out = work / "eval" / f"{name}_{label}"
+    for label, ckpt in checkpoints:
+        out = _eval_dir(work, name, label)
         _run("prism-eval", ["run", "--checkpoint", str(run / ckpt), "--manifest", str(work / "manifests" / "test.json"),
                             "--out", str(out), "--device", "cpu"])
         results[label] = _overall(out / "metrics.json")
     return results
+
+
+def _eval_dir(work: Path, name: str, label: str) -> Path:
+    return work / "eval" / f"{name}_{label.replace(' + ', '+').replace(' ', '')}"
 
 
 def main() -> int:
@@ -102,7 +120,8 @@ def main() -> int:
         ok &= _learning_rows(args, rows)
     if "intervals" in parts:
         intervals = {k: _train_and_eval(args.work, f"slow_k{k}", str(args.work / "manifests" / f"slow_k{k}.json"),
-                                        "baseline", args.size, args.steps, "stage2.pt")["trained"] for k in (1, 10)}
+                                        "baseline", args.size, args.steps, (("trained", "stage2.pt"),))["trained"]
+                     for k in (1, 10)}
         k1, k10 = intervals[1].get("abs_rel"), intervals[10].get("abs_rel")
         met = k10 < k1
         ok &= met
@@ -113,18 +132,42 @@ def main() -> int:
 
 def _learning_rows(args, rows: list) -> bool:
     prism = _train_and_eval(args.work, "prism", str(args.work / "manifests" / "fast_k1.json"), "prism",
-                            args.size, args.steps, "stage3.pt")
+                            args.size, args.steps, STAGES)
+    init, s2, s3 = (prism[label] for label, _ in STAGES)
+    _stage_outputs(args.work)
+    print(f"\n{'test set (C3VD-like, test split)':34s} " + " ".join(f"{label:>12s}" for label, _ in STAGES))
+    for key in ("abs_rel", "rmse", "ate", "rte", "rot"):
+        print(f"{key:34s} " + " ".join(f"{prism[label].get(key, float('nan')):12.4f}" for label, _ in STAGES))
     ok = True
-    a0, a1 = prism["initial"].get("abs_rel"), prism["trained"].get("abs_rel")
-    gain = 1 - a1 / a0 if a0 else float("nan")
+    a0, a2, a3 = init.get("abs_rel"), s2.get("abs_rel"), s3.get("abs_rel")
+    gain = 1 - a2 / a0 if a0 else float("nan")
     met = gain >= 0.30
     ok &= met
-    rows.append(("depth abs_rel, prism vs initial", f"{a0:.4f} -> {a1:.4f}", f"{gain:.0%} lower", ">= 30% lower", met))
-    t0, t1 = prism["initial"].get("ate"), prism["trained"].get("ate")
-    met = t1 is not None and t0 is not None and t1 < t0
+    rows.append(("depth abs_rel, stage 2 vs untrained", f"{a0:.4f} -> {a2:.4f}", f"{gain:.0%} lower", ">= 30% lower",
+                 met))
+    # DepthNet is frozen in stage 3: its depth must be the same to the last digit of the metric.
+    met = abs(a3 - a2) <= 1e-6 * max(a2, 1e-12)
     ok &= met
-    rows.append(("ATE rmse (mm), prism vs initial", f"{t0:.3f} -> {t1:.3f}", f"{t1 / t0:.2f}x", "< 1x", met))
+    rows.append(("depth abs_rel, stage 3 vs stage 2", f"{a2:.4f} -> {a3:.4f}", f"{a3 / a2:.4f}x", "= (frozen)", met))
+    t0, t2, t3 = init.get("ate"), s2.get("ate"), s3.get("ate")
+    rows.append(("ATE rmse (mm), stage 2 vs untrained", f"{t0:.3f} -> {t2:.3f}", f"{t2 / t0:.2f}x", "(info)", True))
+    met = t3 < t2
+    ok &= met
+    rows.append(("ATE rmse (mm), stage 3 vs stage 2", f"{t2:.3f} -> {t3:.3f}", f"{t3 / t2:.2f}x", "< 1x", met))
+    for key, unit in (("rte", "mm"), ("rot", "deg")):
+        v2, v3 = s2.get(key), s3.get(key)
+        rows.append((f"{key.upper()} rmse ({unit}), stage 3 vs stage 2", f"{v2:.4f} -> {v3:.4f}", f"{v3 / v2:.2f}x",
+                     "(info)", True))
     return ok
+
+
+def _stage_outputs(work: Path) -> None:
+    """compare.md of the three evaluations, and their trajectories of the most curved test sequence."""
+    runs = [(label, _eval_dir(work, "prism", label)) for label, _ in STAGES]
+    _run("prism-eval", ["compare", *[str(d) for _, d in runs], "--baseline", str(runs[1][1]),
+                        "--out", str(work / "eval" / "compare.md")])
+    clip = most_curved_clip(runs[0][1])
+    print(f"picture: {write_stage_picture(runs, clip, work / 'eval' / f'trajectory_stages_{clip}.png')}")
 
 
 def _report(args, rows: list, start: float) -> None:

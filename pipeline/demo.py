@@ -6,9 +6,18 @@ the work folder holds exactly what the commands write and any stage can be rerun
     <workdir>/raw/hyperkvasir/     synthetic Hyper-Kvasir release (fast motion, BBPS label mix)
     <workdir>/raw/c3vd/            synthetic C3VD sequences with depth and pose ground truth
     <workdir>/prism.zarr           the store: ingested clips, then edge and luminance maps
-    <workdir>/manifests/           train (Hyper-Kvasir triplets) and test (C3VD sequences)
+    <workdir>/manifests/           train (Hyper-Kvasir triplets) and test (the C3VD test split's sequences)
     <workdir>/runs/prism/          the prism preset: stage 2 then stage 3
-    <workdir>/eval/                prism-eval results of the untrained and the trained networks
+    <workdir>/eval/                prism-eval results of the untrained networks, stage 2 alone and
+                                   stage 2 + 3, their table side by side (compare.md) and their
+                                   trajectories of the most curved test sequence (trajectory_stages_*.png)
+
+The C3VD-like sequences are named like the real ones and split as the paper splits C3VD: the
+networks train on Hyper-Kvasir alone and are scored on the test split's sequences only
+(`cecum_t4_b`, the second synthetic clip; the first, `cecum_t1_a`, is a training name and only
+ingested). The full demo writes them at their real lengths (276 and 425 frames, the second
+turning 30-45 degrees: `path_style.py`); --quick writes 12 frames of each, enough to run every
+stage but not to say anything about pose.
 """
 
 from __future__ import annotations
@@ -31,7 +40,7 @@ class DemoError(PrismError):
 
 @dataclass(frozen=True)
 class DemoConfig:
-    """Sizes of the demo; `quick` shrinks everything for a run of about a minute (47 s on the 2-core VM)."""
+    """Sizes of the demo; `quick` shrinks everything (see `QUICK_HELP`)."""
 
     workdir: Path
     quick: bool
@@ -43,11 +52,15 @@ class DemoConfig:
 
     @property
     def hk(self) -> dict:
-        return {"clips": 3 if self.quick else 6, "frames": 16 if self.quick else 40, "size": "360x288"}
+        return {"clips": 3 if self.quick else 6, "frames": 16 if self.quick else 40,
+                "size": "180x144" if self.quick else "360x288"}
 
     @property
     def c3vd(self) -> dict:
-        return {"clips": 1 if self.quick else 2, "frames": 12 if self.quick else 30, "size": "338x270"}
+        """Two clips: the first a training name, the second (cecum_t4_b) of the test split. The full demo
+        leaves --frames out (each sequence's real length); both render at a quarter of C3VD's 675x540
+        (still above the stored size)."""
+        return {"clips": 2, "frames": 12 if self.quick else None, "size": "169x135"}
 
     @property
     def train_steps(self) -> int:
@@ -109,7 +122,8 @@ def stages(cfg: DemoConfig) -> list[tuple[str, list[tuple[str, list[str]]]]]:
             ("prism-data", ["synth", "hyperkvasir", str(w / "raw" / "hyperkvasir"), "--clips", str(cfg.hk["clips"]),
                             "--frames", str(cfg.hk["frames"]), "--size", cfg.hk["size"], "--seed", "1"]),
             ("prism-data", ["synth", "c3vd", str(w / "raw" / "c3vd"), "--clips", str(cfg.c3vd["clips"]),
-                            "--frames", str(cfg.c3vd["frames"]), "--size", cfg.c3vd["size"], "--seed", "2"]),
+                            *(["--frames", str(cfg.c3vd["frames"])] if cfg.c3vd["frames"] else []),
+                            "--size", cfg.c3vd["size"], "--seed", "2"]),
         ]),
         ("ingest into the store", [
             ("prism-data", ["ingest", "hyperkvasir", "--root", str(w / "raw" / "hyperkvasir"), "--out", store,
@@ -123,22 +137,35 @@ def stages(cfg: DemoConfig) -> list[tuple[str, list[tuple[str, list[str]]]]]:
             ("prism-data", ["sample", "--store", store, "--dataset", "hyperkvasir", "--interval", "1",
                             "--split", "all", "--out", train]),
             ("prism-data", ["sample", "--store", store, "--dataset", "c3vd", "--kind", "sequence",
-                            "--split", "all", "--out", test]),
+                            "--split", "test", "--out", test]),
         ]),
         ("train the prism preset (stage 2, then stage 3)", [
             # --save-init: init.pt, the untrained networks evaluated beside the trained ones below.
             ("prism-train", [*common_train, "--out", str(run), "--max-steps", str(cfg.train_steps),
                              "--epochs", "1000", "--save-init"]),
         ]),
-        ("evaluate on the C3VD-like test set", [
-            ("prism-eval", ["run", "--checkpoint", str(run / "init.pt"), "--manifest", test,
-                            "--out", str(w / "eval" / "untrained"), "--device", "cpu"]),
-            ("prism-eval", ["run", "--checkpoint", str(run / "stage3.pt"), "--manifest", test,
-                            "--out", str(w / "eval" / "prism"), "--device", "cpu"]),
-            ("prism-eval", ["compare", str(w / "eval" / "untrained"), str(w / "eval" / "prism"),
-                            "--baseline", str(w / "eval" / "untrained"), "--out", str(w / "eval" / "compare.md")]),
+        ("evaluate on the C3VD-like test set: untrained, stage 2, stage 2 + 3", [
+            *[("prism-eval", ["run", "--checkpoint", str(run / checkpoint), "--manifest", test,
+                              "--out", str(w / "eval" / name), "--device", "cpu"])
+              for name, _, checkpoint in EVALUATED],
+            ("prism-eval", ["compare", *[str(w / "eval" / name) for name, _, _ in EVALUATED],
+                            "--baseline", str(w / "eval" / "stage2"), "--out", str(w / "eval" / "compare.md")]),
         ]),
     ]
+
+
+#: The networks the demo scores: (eval folder, label in the pictures, checkpoint of the run).
+EVALUATED = (("untrained", "untrained", "init.pt"), ("stage2", "stage 2", "stage2.pt"),
+             ("prism", "stage 2 + 3", "stage3.pt"))
+
+
+def stage_picture(workdir: Path) -> Path:
+    """The three estimates of the most curved test sequence against its ground truth (eval/trajectory_stages_*.png)."""
+    from prism.train.stage_trajectories import most_curved_clip, write_stage_picture
+
+    runs = [(label, workdir / "eval" / name) for name, label, _ in EVALUATED]
+    clip = most_curved_clip(runs[0][1])
+    return write_stage_picture(runs, clip, workdir / "eval" / f"trajectory_stages_{clip}.png")
 
 
 def run_demo(workdir: Path, quick: bool) -> list[str]:
@@ -154,11 +181,17 @@ def run_demo(workdir: Path, quick: bool) -> list[str]:
         for program, args in commands:
             _run(program, args)
         summary.append(f"{title}: {time.perf_counter() - start:.1f} s")
-    pictures = sorted(str(p) for p in (cfg.workdir / "eval" / "prism").glob("*.png"))
+    pictures = [str(stage_picture(cfg.workdir))]
+    pictures += sorted(str(p) for p in (cfg.workdir / "eval" / "prism").glob("*.png"))
     strips = sorted((cfg.workdir / "eval" / "prism" / "depth").glob("*/strip_*.png"))[:2]
     summary.append("pictures: " + ", ".join(pictures + [str(p) for p in strips]))
     return summary
 
+
+QUICK_HELP = ("Smaller data and shorter training: 64 px frames, 3 Hyper-Kvasir clips of 16 frames at 180x144, "
+              "2 C3VD clips of 12 frames (not real-length: every stage runs, the pose scores mean nothing), "
+              "20 steps a stage. Measured: 3 min 12 s on a 2-core VM shared with other jobs (rendering 21 s, "
+              "training 153 s).")
 
 app = typer.Typer(
     name="prism-demo",
@@ -171,7 +204,7 @@ app = typer.Typer(
 @app.command(cls=PrismCommand)
 def demo(
     workdir: Path = typer.Option(Path("prism-demo"), help="Folder for everything the demo writes."),
-    quick: bool = typer.Option(False, "--quick", help="Smaller data and shorter training (about a minute on 2 cores)."),
+    quick: bool = typer.Option(False, "--quick", help=QUICK_HELP),
 ) -> None:
     """Synthesise data, ingest, make maps, sample, train stage 2 and 3, and evaluate."""
     try:

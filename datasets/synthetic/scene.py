@@ -392,11 +392,6 @@ class _Bend:
     length: float  # mm
     direction: tuple[float, float]
 
-    @property
-    def peak_curvature(self) -> float:
-        """Largest curvature of the bend alone, 1/mm: max over x of tan S'(x) / length / (1 + (tan S(x))^2)^1.5."""
-        return _bend_peak(math.tan(self.angle)) / self.length if self.angle > 0 else 0.0
-
     def offset(self, z: np.ndarray, deriv: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """(x, y) displacement of the centreline at heights z (mm), or its derivative in z."""
         x = np.clip((np.asarray(z, dtype=np.float64) - self.z0) / self.length, 0.0, None)
