@@ -26,8 +26,11 @@ from typing import Any, Mapping, Sequence
 import matplotlib
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.cm import ScalarMappable
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.ticker import MaxNLocator
 
 from prism.pipeline.errors import InputError, ShapeError
 
@@ -149,7 +152,7 @@ def colour_bar_figure(
     else:  # room for "near" and "far" beside the bar, ticks and label under it
         margin = min(40.0, 0.2 * width_px) / width_px
         axes = fig.add_axes((margin, 1.0 - 22.0 / height_px, 1.0 - 2 * margin, 12.0 / height_px))
-    mappable = matplotlib.cm.ScalarMappable(Normalize(*limits), matplotlib.colormaps[DEPTH_CMAP])
+    mappable = ScalarMappable(Normalize(*limits), matplotlib.colormaps[DEPTH_CMAP])
     axes.set_label("<colorbar>")  # the name matplotlib gives the colour bars it places itself
     bar = fig.colorbar(mappable, cax=axes, orientation="vertical" if vertical else "horizontal")
     bar.set_label(label, fontsize=size)
@@ -274,9 +277,9 @@ def depth_strip_figure(
     return fig
 
 
-def depth_strip(rgb, pred, gt=None, valid=None, captions=("RGB", "prediction", "ground truth"), unit="mm") -> np.ndarray:
-    """`depth_strip_figure` rasterised: (>= MIN_ROW_PX + captions, width, 3) uint8 RGB."""
-    return to_rgb(depth_strip_figure(rgb, pred, gt, valid, captions, unit))
+def depth_strip(rgb: np.ndarray, pred: np.ndarray, gt: np.ndarray | None = None, **options: Any) -> np.ndarray:
+    """`depth_strip_figure(rgb, pred, gt, **options)` rasterised: (> MIN_ROW_PX, width, 3) uint8 RGB."""
+    return to_rgb(depth_strip_figure(rgb, pred, gt, **options))
 
 
 # --- motion against interval -------------------------------------------------------------------------
@@ -337,8 +340,6 @@ def motion_figure(
     axes.set_ylabel("median motion (px of the stored image)")
     axes.set_title("Inter-frame motion per dataset: median over clips, whiskers 25th-75th percentile")
     handles, labels = axes.get_legend_handles_labels()
-    from matplotlib.lines import Line2D
-
     kinds = [Line2D([], [], marker="o", color="#444444", linestyle="none", label="flow reliable"),
              Line2D([], [], marker="o", color="#444444", markerfacecolor="none", linestyle="none",
                     label="hollow: flow unreliable\n(a lower bound)"),
@@ -431,7 +432,7 @@ def trajectory_figure(
     heading = math.degrees(math.atan2(direction[b], direction[a])) if np.hypot(direction[a], direction[b]) > 0 else 0.0
     axes.view_init(elev=elevation_deg, azim=heading - 90.0 + azimuth_deg, vertical_axis="xyz"[vertical])
     for axis in (axes.xaxis, axes.yaxis, axes.zaxis):
-        axis.set_major_locator(matplotlib.ticker.MaxNLocator(5))
+        axis.set_major_locator(MaxNLocator(5))
     for name, set_label in zip("xyz", (axes.set_xlabel, axes.set_ylabel, axes.set_zlabel)):
         set_label(f"{name} ({unit})")
     axes.tick_params(labelsize=8)
@@ -444,6 +445,6 @@ def trajectory_figure(
     return fig
 
 
-def trajectory_image(series, gt=None, **options) -> np.ndarray:
+def trajectory_image(series: Any, gt: np.ndarray | None = None, **options: Any) -> np.ndarray:
     """`trajectory_figure(series, gt, **options)` rasterised: (height, width, 3) uint8 RGB."""
     return to_rgb(trajectory_figure(series, gt, **options))

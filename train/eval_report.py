@@ -136,8 +136,8 @@ class RunWriter:
             if frame not in sampled:
                 continue
             caption = f"prediction × {scales[i]:.3g}" if known_scale else "prediction (not scaled)"
-            strip = plotting.depth_strip(batch.rgb[i], scaled[i], None if gt is None else gt[i], batch.valid,
-                                         captions=("RGB", caption, "ground truth"), unit=unit)
+            strip = plotting.depth_strip(batch.rgb[i], scaled[i], None if gt is None else gt[i],
+                                         valid=batch.valid, captions=("RGB", caption, "ground truth"), unit=unit)
             write_image(folder / f"strip_{frame:04d}.png", rgb_to_bgr(strip))
 
     def on_clip(self, clip: ClipEvaluation) -> None:
