@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from prism.datasets.synthetic.fields import field_mask
+from prism.datasets.synthetic.jit_scene import scene_tables, wall_grid
 from prism.datasets.synthetic.render import _camera_rays
 from prism.datasets.synthetic.scene import FOLD_SUPPORT, ColonScene
 
@@ -107,70 +108,19 @@ def _in_frame(a: np.ndarray, rot: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- the parametric mesh
-def _rows(scene: ColonScene, s_rows: np.ndarray) -> dict:
-    """Every s-dependent factor of P(s, phi) and of its gradient, one value per row (K,)."""
-    tab = scene._tab
-    s = np.clip(s_rows, 0.0, scene.s_max)
-    i, u = scene._index(s)
-    inv = 1.0 / scene.ds_mm
-    row = {"s": s, "i": i}
-    for name in "ctnb":
-        row[name] = np.stack([tab[f"{name}{a}"][i] + u * tab[f"d{name}{a}"][i] for a in "xyz"], axis=-1)
-    row["dt"] = np.stack([tab[f"dt{a}"][i] * inv for a in "xyz"], axis=-1)
-    for name in ("r", "a3c", "a3s"):
-        row[name] = tab[name][i] + u * tab["d" + name][i]
-        row[name + "_s"] = tab["d" + name][i] * inv
-    j = scene.fold_next[i]
-    row["folds"] = [[col[k] for col in tab["fold_cols"]] for k in (j - 1, j)]
-    row["polyp"] = [col[scene.polyp_near[i]] for col in tab["polyp_cols"]]
-    return row
-
-
 def _grid(scene: ColonScene, s_rows: np.ndarray, phi: np.ndarray, gradient: bool = True):
     """Wall points of the (K rows, J columns) grid of arc lengths s_rows (K,) and angles phi (J,).
 
     Returns (P, grad, s): P (K, J, 3) world points, mm; grad the same shape, the gradient of
     f (points into the lumen; None unless asked); s (K,) the rows' arc lengths (clipped).
+    Computed by jit_scene.wall_grid (r and its analytic derivatives, scene.py's formulas).
     """
-    row = _rows(scene, s_rows)
-    cos, sin = np.cos(phi)[None, :], np.sin(phi)[None, :]
-    col = lambda a: a[:, None]  # noqa: E731 (a row factor against the columns)
-    s = col(row["s"])
-    c3 = cos * (4.0 * cos * cos - 3.0)
-    s3 = sin * (3.0 - 4.0 * sin * sin)
-    tri = 1.0 + col(row["a3c"]) * c3 + col(row["a3s"]) * s3
-    r = col(row["r"]) * tri
-    if gradient:
-        r_s = col(row["r_s"]) * tri + col(row["r"]) * (col(row["a3c_s"]) * c3 + col(row["a3s_s"]) * s3)
-        r_p = 3.0 * col(row["r"]) * (col(row["a3s"]) * c3 - col(row["a3c"]) * s3)
-    for sk, h, w, cph, sph, clo, inv_rng, tilt_c, tilt_s in row["folds"]:
-        sk, h, w, cph, sph, clo, inv_rng, tilt_c, tilt_s = map(col, (sk, h, w, cph, sph, clo, inv_rng, tilt_c, tilt_s))
-        a = np.clip((cos * cph + sin * sph - clo) * inv_rng, 0.0, 1.0)
-        env = a * a * (3.0 - 2.0 * a)
-        x = (s - sk - (sin * tilt_c - cos * tilt_s)) / w
-        y = np.maximum(1.0 - x * x * (1.0 / 9.0), 0.0)
-        r = r - h * env * (y * y * y)
-        if gradient:
-            dp = 3.0 * y * y * (-2.0 / 9.0) * x  # dP/dx, 0 outside the support
-            denv = 6.0 * a * (1.0 - a) * inv_rng * (cos * sph - sin * cph)
-            r_s = r_s - h * env * dp / w
-            r_p = r_p - h * (denv * y * y * y - env * dp * (cos * tilt_c + sin * tilt_s) / w)
-    sp, cph, sph, a2, hgt, rp = map(col, row["polyp"])
-    ds = s - sp
-    y = np.maximum(1.0 - (ds * ds + 2.0 * rp * rp * (1.0 - (cos * cph + sin * sph))) / a2, 0.0)
-    r = r - hgt * y * y
-    n_, b_ = row["n"][:, None, :], row["b"][:, None, :]
-    e_rho = cos[..., None] * n_ + sin[..., None] * b_
-    pts = row["c"][:, None, :] + r[..., None] * e_rho
-    if not gradient:
-        return pts, None, row["s"]
-    dy = -2.0 * hgt * y / a2
-    r_s = r_s - dy * 2.0 * ds
-    r_p = r_p - dy * 2.0 * rp * rp * (sin * cph - cos * sph)
-    e_phi = -sin[..., None] * n_ + cos[..., None] * b_
-    metric = 1.0 - r * np.einsum("kjc,kc->kj", e_rho, row["dt"])
-    grad = (r_s / metric)[..., None] * row["t"][:, None, :] + (r_p / r)[..., None] * e_phi - e_rho
-    return pts, grad, row["s"]
+    s = np.ascontiguousarray(np.clip(s_rows, 0.0, scene.s_max), dtype=np.float64)
+    phi = np.ascontiguousarray(phi, dtype=np.float64)
+    pts = np.empty((s.size, phi.size, 3))
+    grad = np.empty((s.size, phi.size, 3))
+    wall_grid(scene_tables(scene), s, phi, pts, grad)
+    return pts, (grad if gradient else None), s
 
 
 def _fold_curvature(scene: ColonScene, s: np.ndarray) -> np.ndarray:

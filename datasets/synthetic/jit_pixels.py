@@ -1,0 +1,226 @@
+"""Per-pixel kernels of the fast renderer (fast.py), numba: each pixel's hit on the exact
+surface with its shading and ground truth, and the occlusion test.
+
+- `trace_pixels`: Newton's method along the pixel's ray on f (scene.py's definition of the
+  wall), from the mesh's interpolated distance and arc length, with the exact gradient at
+  every iterate. After a step e the distance left to the wall is at most
+  kappa e^2 / (2 cos), kappa the wall's curvature (< KAPPA_MAX) and cos the cosine of the
+  incidence; a ray is settled once that bound is below `NEWTON_ERR_MM` (1.2 evaluations of
+  f a pixel on average at 360x288). A settled pixel is shaded at once from that last
+  evaluation: its normal, texture and fold coordinates are those of a point at most
+  sqrt(2 NEWTON_ERR_MM / KAPPA_MAX) = 0.03 mm from the hit along the ray; its depth and light
+  falloff use the final t. A ray that grazes the wall, leaves the seed's
+  neighbourhood (1 mm) or does not settle in `NEWTON_ITERS` steps is left to
+  jit_march.settle, and shaded by `shade`.
+- `occluded`: whether the wall hides a point from another centre (f sampled every
+  `OCC_STEP_MM` along the segment around the nearest wall the mesh shows there).
+
+Shading (`_shade_one`) is render._light's image formation, the z-depth and the fold
+coordinates (scene._fold_info).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from prism.datasets.synthetic.jit_image import around, project
+from prism.datasets.synthetic.jit_scene import (
+    INLINE,
+    JIT,
+    albedo_wet,
+    evaluate,
+    evaluate_call,
+    fold_info,
+    gradient,
+    unmanaged,
+    unmanaged_scene,
+    unmanaged_texture,
+)
+
+NEWTON_ERR_MM = 1e-3  # bound on the depth error a settled ray is left with
+KAPPA_MAX = 2.0  # 1/mm, the largest curvature of the wall (fold crests: (2/3) h / w^2 < 2)
+NEWTON_ITERS = 6
+OCC_BEFORE_MM = 1.0  # the window around the nearest wall seen (points by an occluder's outline)
+OCC_AFTER_MM = 3.0
+OCC_STEP_MM = 0.1
+
+
+@nb.njit(**INLINE)
+def _power(x, n):
+    """x ** n, by repeated squaring when n is a whole number up to 1024 (the shininess)."""
+    if n == math.floor(n) and 0.0 <= n <= 1024.0:
+        k = int(n)
+        out = 1.0
+        while k:
+            if k & 1:
+                out *= x
+            x *= x
+            k >>= 1
+        return out
+    return x ** n
+
+
+@nb.njit(**INLINE)
+def _shade_one(cl, folds, fold_next, geo, tex, rot, d, rz, t, e, q, light, out32, out64, vec32, linear, fold_id):
+    """Shade pixel q seen along d (3,) at distance t, from evaluate's result e near the hit."""
+    large, mid, fine, big, small, wet_layer, cells, col, par = tex
+    s, c, sn = e[1], e[3], e[4]
+    gx, gy, gz = gradient(cl, geo, e)
+    inv = 1.0 / math.sqrt(gx * gx + gy * gy + gz * gz)
+    nx, ny, nz = gx * inv, gy * inv, gz * inv
+    cos = min(max(-(nx * d[0] + ny * d[1] + nz * d[2]), 0.0), 1.0)
+    falloff = (light[0] / t) ** 2
+    shading = min(max(cos * falloff, 0.0), 1.0)
+    ar, ag, ab, wet = albedo_wet(large, mid, fine, big, small, wet_layer, cells, col, par, s, math.atan2(sn, c))
+    spec = min(max(light[4] * wet * _power(cos, light[5]) * falloff, 0.0), 1.0)
+    out32[0, q] = t * rz
+    out32[1, q] = shading
+    out32[2, q] = spec
+    vec32[0, q, 0], vec32[0, q, 1], vec32[0, q, 2] = ar, ag, ab
+    for j in range(3):
+        vec32[1, q, j] = nx * rot[0, j] + ny * rot[1, j] + nz * rot[2, j]
+    linear[q, 0] = ar * light[1] * shading + spec
+    linear[q, 1] = ag * light[2] * shading + spec
+    linear[q, 2] = ab * light[3] * shading + spec
+    fid, fx, fh, fl = fold_info(folds, fold_next, s, c, sn, e[5])
+    fold_id[q] = fid
+    out64[0, q], out64[1, q], out64[2, q], out64[3, q] = t, fx, fh, fl
+
+
+@nb.njit(**JIT)
+def trace_pixels(tabs, tex, origin, rot, rays, pix, zbuf, win, bary, tris, svals, is_cap, max_depth, light,
+                 out32, out64, vec32, linear, fold_id, t, s, status):
+    """Seed, refine and shade every pixel of the field (module doc).
+
+    tabs, tex: jit_scene.scene_tables, texture_tables; origin (3,) mm; rot (3, 3)
+    camera-to-world; rays (m, 3) the field's unit rays (camera frame) at flat pixel indices
+    pix (m,); zbuf, win, bary: jit_image.raster's output for the frame's mesh (tris (n, 3),
+    vertex arc lengths svals, is_cap (n,) bool); max_depth the z-depth cap, mm; light (6,):
+    light_mm, light RGB (3), specular k_s, shininess.
+
+    Writes t, s (m,) (the hit, or the mesh's seed where status is 2) and status (m,) int8:
+    1 a hit, shaded; 0 no wall within the depth cap; 2 Newton's method failed near a seed;
+    4 no triangle or a cap nearer than the depth cap (no seed). Shading goes into the flat
+    images at pix: out32 (3, H*W) float32 z-depth, shading, specular; out64 (4, H*W) float64
+    t, fold x, fold height, fold lift; vec32 (2, H*W, 3) float32 albedo and camera-frame
+    normal; linear (H*W, 3) float64 linear RGB; fold_id (H*W,) int64.
+    """
+    cl, folds, fold_next, polyps, polyp_near, geo = unmanaged_scene(tabs)
+    texv = unmanaged_texture(tex)
+    o, r, rv = unmanaged(origin), unmanaged(rot), unmanaged(rays)
+    zb, wn, by, tr, sv, cap = unmanaged(zbuf), unmanaged(win), unmanaged(bary), unmanaged(tris), unmanaged(svals), \
+        unmanaged(is_cap)
+    lt, o32, o64, v32, lin, fid = unmanaged(light), unmanaged(out32), unmanaged(out64), unmanaged(vec32), \
+        unmanaged(linear), unmanaged(fold_id)
+    d = np.empty(3)
+    for k in range(rv.shape[0]):
+        q = pix[k]
+        rz = rv[k, 2]
+        for j in range(3):
+            d[j] = r[j, 0] * rv[k, 0] + r[j, 1] * rv[k, 1] + r[j, 2] * rv[k, 2]
+        tri = wn[q]
+        t_max = max_depth / rz
+        if tri < 0 or cap[tri]:
+            # No triangle, or the far cap: nothing nearer than the mesh's end unless it is
+            # nearer than the depth cap.
+            status[k] = 4 if tri < 0 or zb[q] * rz < max_depth else 0
+            continue
+        l1, l2 = by[q, 0], by[q, 1]
+        tk = zb[q]
+        sk = (1.0 - l1 - l2) * sv[tr[tri, 0]] + l1 * sv[tr[tri, 1]] + l2 * sv[tr[tri, 2]]
+        t[k], s[k] = tk, sk
+        t0 = tk
+        status[k] = 2
+        for it in range(NEWTON_ITERS):
+            e = evaluate(cl, folds, fold_next, polyps, polyp_near, geo, o[0] + tk * d[0], o[1] + tk * d[1],
+                         o[2] + tk * d[2], sk, 1)  # the seed's s is exact at the vertices
+            sk = e[1]
+            gx, gy, gz = gradient(cl, geo, e)
+            slope = gx * d[0] + gy * d[1] + gz * d[2]
+            gn = math.sqrt(gx * gx + gy * gy + gz * gz)
+            if not slope < -1e-3 * gn:  # grazing or facing away: Newton is ill-conditioned
+                break
+            step = e[0] / slope
+            tk -= step
+            if not (math.isfinite(tk) and abs(tk - t0) <= 1.0 and tk > 0.0):
+                break
+            if step * step * KAPPA_MAX <= 2.0 * NEWTON_ERR_MM * (-slope / gn):
+                status[k] = 0
+                if tk <= t_max:
+                    status[k] = 1
+                    t[k], s[k] = tk, sk
+                    _shade_one(cl, folds, fold_next, geo, texv, r, d, rz, tk, e, q, lt, o32, o64, v32, lin, fid)
+                break
+
+
+_shade_call = nb.njit(**JIT)(_shade_one.py_func)  # called, not inlined, by `shade` (a few rays a frame)
+
+
+@nb.njit(**JIT)
+def shade(tabs, tex, origin, rot, dirs, rz, t, s, pix, light, out32, out64, vec32, linear, fold_id):
+    """Shade the hits k (ray dirs[k], length t[k] mm, arc length guess s[k]) as trace_pixels
+    does (same arguments), from an evaluation at the hit itself."""
+    cl, folds, fold_next, polyps, polyp_near, geo = unmanaged_scene(tabs)
+    texv = unmanaged_texture(tex)
+    o, r = unmanaged(origin), unmanaged(rot)
+    for k in range(dirs.shape[0]):
+        d = dirs[k]
+        e = evaluate_call(cl, folds, fold_next, polyps, polyp_near, geo, o[0] + t[k] * d[0], o[1] + t[k] * d[1],
+                          o[2] + t[k] * d[2], s[k], 2)
+        _shade_call(cl, folds, fold_next, geo, texv, r, d, rz[k], t[k], e, pix[k], light, out32, out64, vec32, linear,
+                   fold_id)
+
+
+@nb.njit(**JIT)
+def occluded(tabs, lut_u, lut_v, scale, sig_max, zbuf, grid_w, grid_h, shift, zoom, centre, origin, rot,
+             rays, t, s, idx, hidden):
+    """hidden[j] = the wall hides the hit of ray idx[j] from `centre`: the point origin + t[i]
+    R rays[i] (i = idx[j]; rays (m, 3) camera frame, unit; t, s (m,) its distance and arc
+    length, mm).
+
+    zbuf (grid_h * grid_w,) is the mesh's distance from `centre` rasterised on a grid (the
+    image's pixels x zoom + shift (2,), in the current camera's orientation `rot`, through the
+    lens's table lut_u, lut_v, scale, sig_max). A point is looked at when the wall seen at its
+    projection is nearer than `reach` (its distance less max(0.3 mm, 1%), the reference's
+    margin, render._hidden_from), or when the four grid distances around it jump (an outline)
+    with a nearer one; f is then sampled along the segment (module doc).
+    """
+    cl, folds, fold_next, polyps, polyp_near, geo = unmanaged_scene(tabs)
+    lu, lv, zb, r = unmanaged(lut_u), unmanaged(lut_v), unmanaged(zbuf), unmanaged(rot)
+    n_steps = int(math.ceil((OCC_BEFORE_MM + OCC_AFTER_MM) / OCC_STEP_MM)) + 1
+    cx, cy, cz = centre[0], centre[1], centre[2]
+    p = np.empty(3)
+    for k in range(idx.shape[0]):
+        i = idx[k]
+        hidden[k] = False
+        for j in range(3):
+            p[j] = origin[j] + t[i] * (r[j, 0] * rays[i, 0] + r[j, 1] * rays[i, 1] + r[j, 2] * rays[i, 2])
+        wx, wy, wz = p[0] - cx, p[1] - cy, p[2] - cz
+        dist = math.sqrt(wx * wx + wy * wy + wz * wz)
+        reach = dist - max(0.3, 0.01 * dist)
+        if not reach > 0.0:
+            continue
+        x = wx * r[0, 0] + wy * r[1, 0] + wz * r[2, 0]
+        y = wx * r[0, 1] + wy * r[1, 1] + wz * r[2, 1]
+        z = wx * r[0, 2] + wy * r[1, 2] + wz * r[2, 2]
+        u, v = project(lu, lv, scale, sig_max, x, y, z)
+        near, far, mid = around(zb, grid_w, grid_h, (u + 0.5) * zoom - 0.5 + shift[0],
+                                (v + 0.5) * zoom - 0.5 + shift[1])
+        jump = far - near > max(1.0, 0.05 * dist)  # False where no wall is seen at all (inf - inf)
+        if not (mid < reach or (jump and near < reach)):
+            continue
+        dx, dy, dz = wx / dist, wy / dist, wz / dist
+        start = max(near - OCC_BEFORE_MM, 0.0)
+        stop = min(near + OCC_AFTER_MM, reach)
+        sk = s[i]  # the window ends within a few mm of the point: a close start
+        for j in range(n_steps):
+            tj = min(start + j * OCC_STEP_MM, stop)
+            e = evaluate(cl, folds, fold_next, polyps, polyp_near, geo, cx + tj * dx, cy + tj * dy, cz + tj * dz,
+                         sk, 4 if j == 0 else 2)
+            sk = e[1]
+            if e[0] <= 0.0:
+                hidden[k] = True
+                break
