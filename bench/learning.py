@@ -26,6 +26,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 from prism.pipeline.demo import _run
 from prism.train.stage_trajectories import most_curved_clip, write_stage_picture
 
@@ -158,27 +160,25 @@ def _learning_rows(args, rows: list) -> bool:
         v2, v3 = s2.get(key), s3.get(key)
         rows.append((f"{key.upper()} rmse ({unit}), stage 3 vs stage 2", f"{v2:.4f} -> {v3:.4f}", f"{v3 / v2:.2f}x",
                      "(info)", True))
+    line = straight_line_ate(_eval_dir(args.work, "prism", STAGES[1][0]))
+    rows.append(("ATE floor (mm) of an estimate that never turns", f"{line:.3f}", f"{t3 / line:.2f}x (s3)", "(info)",
+                 True))
     return ok
 
 
-def _stage_outputs(work: Path) -> None:
-    """compare.md of the three evaluations, and their trajectories of the most curved test sequence."""
-    runs = [(label, _eval_dir(work, "prism", label)) for label, _ in STAGES]
-    _run("prism-eval", ["compare", *[str(d) for _, d in runs], "--baseline", str(runs[1][1]),
-                        "--out", str(work / "eval" / "compare.md")])
-    clip = most_curved_clip(runs[0][1])
-    print(f"picture: {write_stage_picture(runs, clip, work / 'eval' / f'trajectory_stages_{clip}.png')}")
+def straight_line_ate(run: Path) -> float:
+    """Mean over the run's clips of the least ATE (rmse, mm) any pose estimate that never turns can
+    get: the rms distance of the ground-truth centres from their best-fit line (a straight estimate
+    is at best that line after its Sim(3) alignment). What a network must beat for its ATE to say
+    that it saw the turns."""
+    from prism.train import trajectory_io
+    from prism.train.stage_trajectories import clips_with_ground_truth
 
-
-def _report(args, rows: list, start: float) -> None:
-    print(f"learning check: {args.steps} steps per stage at {args.size}x{args.size}, "
-          f"{time.perf_counter() - start:.0f} s")
-    print(f"{'measure':42s} {'values':22s} {'ratio':12s} {'target':14s} result")
-    for name, values, ratio, target, met in rows:
-        print(f"{name:42s} {values:22s} {ratio:12s} {target:14s} {'met' if met else 'MISSED'}")
-    print(f"command: python bench/learning.py --steps {args.steps} --size {args.size} --slow-speed {args.slow_speed:g}"
-          f" --parts {args.parts}{' --quick' if args.quick else ''}")
-
-
-if __name__ == "__main__":
-    sys.exit(main())
+    values = []
+    for clip in clips_with_ground_truth(run):
+        centres = trajectory_io.read_tum(run / "trajectories" / f"{clip}_gt.tum").poses[:, :3, 3]
+        centred = centres - centres.mean(axis=0)
+        axis = np.linalg.svd(centred, full_matrices=False)[2][0]
+        off_line = centred - np.outer(centred @ axis, axis)
+        values.append(float(np.sqrt((off_line**2).sum(axis=1).mean())))
+    return float(np.mean(values))
