@@ -15,6 +15,8 @@ from prism.pipeline.errors import plural
 #: `--help` does not load the renderer and the dataset adapters behind it.
 LAYOUTS = ("hyperkvasir", "c3vd", "segcol", "endomapper")
 _LAYOUT_HELP = "Which dataset's layout to write: " + ", ".join(LAYOUTS) + "."
+#: `prism.datasets.synthetic.writers.RENDERERS` (a test keeps them equal), for the same reason.
+RENDERERS = ("fast", "reference")
 
 
 @app.command()
@@ -38,6 +40,11 @@ def synth(
     workers: int = typer.Option(0, "--workers", metavar="N",
                                 help="Processes rendering frames (0: one per CPU core); the files are the same "
                                      "for any N."),
+    renderer: str = typer.Option(RENDERERS[0], "--renderer", metavar="|".join(RENDERERS),
+                                 help="fast: compiled rasterise-and-refine renderer (~10x fewer CPU-seconds a "
+                                      "frame; its first use on a machine compiles for ~20 s); reference: the "
+                                      "numpy ray marcher it is tested against. They agree to the tests' "
+                                      "tolerances, not byte for byte."),
 ) -> None:
     """Render a synthetic colon and write it exactly as a real dataset's release lays it out.
 
@@ -51,12 +58,12 @@ def synth(
     frame_size = parse_size(size) if size is not None else None
     n_workers = resolve_workers(workers)
     # Plan first so that every bad option is reported before anything is rendered.
-    planned = plan_clips(layout, clips, frames, frame_size, speed, seed)
+    planned = plan_clips(layout, clips, frames, frame_size, speed, seed, renderer)
     prepare_output(layout, out, planned)
     total = sum(clip.request.n_frames for clip in planned)
     with tqdm(total=total, desc=f"synth {spec.name}", unit="frame", leave=False) as bar:
         summary = write_dataset(layout, out, clips, frames, frame_size, speed, seed, progress=bar.update,
-                                workers=n_workers)
+                                workers=n_workers, renderer=renderer)
     _print_summary(summary)
 
 

@@ -268,3 +268,47 @@ def test_a_camera_outside_the_colon_is_refused_like_the_reference(scene, path):
         render_frame_fast(scene, CAMERAS["pinhole-radtan"], pose, seed=0)
     with pytest.raises(InputError, match="pose_c2w"):
         render_frame_fast(scene, CAMERAS["pinhole-radtan"], np.eye(3), seed=0)
+
+
+# ---------------------------------------------------------------- the writers' renderer switch
+def test_the_synth_commands_renderer_list_is_the_writers():
+    from prism.datasets.synthetic.writers import RENDERERS
+    from prism.pipeline.cli import synth
+
+    assert synth.RENDERERS == RENDERERS == ("fast", "reference")
+
+
+def test_clips_are_planned_for_the_fast_renderer_unless_asked_otherwise():
+    from prism.datasets.synthetic.writers import plan_clips
+
+    assert {c.request.renderer for c in plan_clips("segcol", 2, 3, (32, 24))} == {"fast"}
+    assert {c.request.renderer for c in plan_clips("segcol", 2, 3, (32, 24), renderer="reference")} == {"reference"}
+    with pytest.raises(InputError, match="--renderer: expected one of fast, reference, got 'gpu'"):
+        plan_clips("segcol", 1, 3, (32, 24), renderer="gpu")
+
+
+@pytest.mark.parametrize("renderer, render", [("fast", render_frame_fast), ("reference", render_frame)])
+def test_a_clip_frame_is_its_renderer_s_frame(renderer, render):
+    from prism.datasets.synthetic.writers import plan_clips, render_clip_frame
+    from prism.datasets.synthetic.writers.common import scene_and_path
+
+    (clip,) = plan_clips("c3vd", 1, 3, (48, 40), renderer=renderer)
+    scene, clip_path = scene_and_path(clip.request)
+    got = render_clip_frame(clip.request, 1, (scene, clip_path))
+    want = render(scene, clip.request.camera, clip_path.poses[1], seed=frame_seed(clip.request.seed, 1),
+                  field=clip.request.field, next_pose=clip_path.poses[2])
+    for name in ("rgb", "depth", "occlusion", "fold_edges"):
+        np.testing.assert_array_equal(getattr(got, name), getattr(want, name))
+
+
+def test_synth_refuses_an_unknown_renderer(tmp_path):
+    from typer.testing import CliRunner
+
+    import prism.pipeline.cli  # noqa: F401  (registers the commands)
+    from prism.pipeline.cli.app import app
+
+    result = CliRunner().invoke(app, ["synth", "segcol", str(tmp_path / "out"), "--clips", "1", "--frames", "1",
+                                      "--size", "32x24", "--renderer", "gpu"])
+    assert result.exit_code != 0
+    assert "--renderer: expected one of fast, reference, got 'gpu'" in result.output + result.stderr
+    assert not (tmp_path / "out").exists()

@@ -12,6 +12,7 @@ written clip, plan it again with `plan_clips` and render its request with `rende
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 import os
 import shutil
@@ -24,12 +25,14 @@ from tqdm import tqdm
 from prism.datasets.synthetic.writers import c3vd, endomapper, hyperkvasir, segcol
 from prism.datasets.synthetic.writers.common import (
     ClipRequest,
+    RENDERERS,
     FrameSource,
     LayoutSpec,
     Progress,
     WriteSummary,
     WrittenClip,
     check_counts,
+    check_renderer,
     check_size,
     check_speed,
     check_whole,
@@ -70,11 +73,12 @@ def parse_size(text: str) -> tuple[int, int]:
 
 
 def plan_clips(layout: str, clips: int, frames: int | None = None, size: tuple[int, int] | None = None,
-               speed: float | None = None, seed: int = 0) -> list:
+               speed: float | None = None, seed: int = 0, renderer: str = RENDERERS[0]) -> list:
     """The clips `write_dataset` writes for these options, each with its `request` to render.
 
     None for frames, size or speed means the layout's default (see `layout_spec`); for C3VD,
-    frames=None gives each sequence its real length (`c3vd.frames_of`).
+    frames=None gives each sequence its real length (`c3vd.frames_of`). `renderer`: one of
+    RENDERERS (ClipRequest.renderer).
     """
     module = _module(layout)
     spec = module.SPEC
@@ -83,13 +87,16 @@ def plan_clips(layout: str, clips: int, frames: int | None = None, size: tuple[i
     check_counts(clips, spec.default_frames if frames is None else frames, seed)
     size = check_size(spec.default_size if size is None else size, even=spec.video)
     speed = check_speed(spec.default_speed if speed is None else speed)
-    return module.plan(int(clips), None if frames is None else int(frames), size, speed, int(seed))
+    planned = module.plan(int(clips), None if frames is None else int(frames), size, speed, int(seed))
+    if check_renderer(renderer) == ClipRequest.renderer:
+        return planned
+    return [dataclasses.replace(c, request=dataclasses.replace(c.request, renderer=renderer)) for c in planned]
 
 
 def write_dataset(layout: str, out: str | os.PathLike, clips: int, frames: int | None = None,
                   size: tuple[int, int] | None = None, speed: float | None = None, seed: int = 0,
                   progress: Progress | bool | None = None, *, source: FrameSource | None = None,
-                  workers: int = 1) -> WriteSummary:
+                  workers: int = 1, renderer: str = RENDERERS[0]) -> WriteSummary:
     """Render `clips` synthetic clips and write them under `out` in `layout`'s on-disk layout.
 
     Args:
@@ -109,13 +116,15 @@ def write_dataset(layout: str, out: str | os.PathLike, clips: int, frames: int |
         source: where frames come from (default: the synthetic renderer, `render_clip`).
         workers: processes rendering the frames of the default source (>= 1; 2 or more render
             in a pool, `PooledRenderer`, and write the same files).
+        renderer: which renderer the default source uses, one of RENDERERS ("fast", the
+            default, or "reference"; ClipRequest.renderer).
 
     Returns:
         What was written where. Raises InputError for bad options or an unwritable `out`.
     """
     module = _module(layout)
     check_whole("--workers", workers, 1)
-    planned = plan_clips(layout, clips, frames, size, speed, seed)
+    planned = plan_clips(layout, clips, frames, size, speed, seed, renderer)
     root = prepare_output(layout, out, planned)
     first = planned[0].request
     logger.info("writing %d %s clips of %d frames at %dx%d to %s", len(planned), layout, first.n_frames,
@@ -178,6 +187,7 @@ def prepare_output(layout: str, out: str | os.PathLike, planned: list) -> Path:
 
 __all__ = [
     "LAYOUTS",
+    "RENDERERS",
     "ClipRequest",
     "FrameSource",
     "LayoutSpec",

@@ -26,6 +26,9 @@ logger = logging.getLogger(__name__)
 #: Centreline length of the rendered colon unless a clip's path needs more, mm.
 DEFAULT_COLON_MM = 1500.0
 
+#: The renderers a clip can be made with (`ClipRequest.renderer`); the first is the default.
+RENDERERS = ("fast", "reference")
+
 #: Called once per written frame with the number of frames just written (tqdm's `update` fits).
 Progress = Callable[[int], Any]
 
@@ -69,6 +72,9 @@ class ClipRequest:
         camera: the camera model the clip is rendered through (pixels of the written frame).
         field: the scope's field of view, "circle" | "octagon" | "none".
         path_style: how the camera moves (`path_style.PathStyle`; None: at one constant speed).
+        renderer: which renderer makes the frames, one of RENDERERS: "fast" (fast.py, the
+            default: ~10x fewer CPU-seconds a frame) or "reference" (render.py). The two agree
+            to the tests' tolerances (tests/datasets/test_synthetic_fast.py), not bit for bit.
     """
 
     layout: str
@@ -80,6 +86,7 @@ class ClipRequest:
     camera: Any
     field: str
     path_style: Any = None
+    renderer: str = "fast"
 
     @property
     def size(self) -> tuple[int, int]:
@@ -154,10 +161,37 @@ def scene_and_path(request: ClipRequest):
     return scene, make_path(scene, request.n_frames, request.speed_mm_per_frame, request.seed, style=style)
 
 
+def check_renderer(renderer: str) -> str:
+    """Raise InputError naming --renderer unless `renderer` is one of RENDERERS."""
+    if renderer not in RENDERERS:
+        raise InputError("--renderer", f"expected one of {', '.join(RENDERERS)}, got {renderer!r}")
+    return renderer
+
+
+def _renderer(request: ClipRequest):
+    """(render_frame, render_sequence) of the request's renderer."""
+    if check_renderer(request.renderer) == "fast":
+        from prism.datasets.synthetic.fast import render_frame_fast, render_sequence_fast
+
+        return render_frame_fast, render_sequence_fast
+    from prism.datasets.synthetic import render_frame, render_sequence
+
+    return render_frame, render_sequence
+
+
+def prepare_renderer(request: ClipRequest) -> None:
+    """Compile, or load from numba's cache, the fast renderer's kernels in this process when the
+    request uses it: called before worker processes start, so that on a machine where they
+    were never compiled the workers find them in the cache instead of each compiling them."""
+    if request.renderer == "fast":
+        from prism.datasets.synthetic.fast import warm_up
+
+        warm_up()
+
+
 def render_clip(request: ClipRequest) -> Iterator[Any]:
     """The frames of a clip from the synthetic renderer, one at a time (the default source)."""
-    from prism.datasets.synthetic import render_sequence
-
+    _, render_sequence = _renderer(request)
     scene, path = scene_and_path(request)
     return iter(render_sequence(scene, request.camera, path, seed=request.seed, field=request.field))
 
@@ -166,8 +200,9 @@ def render_clip_frame(request: ClipRequest, index: int, known: tuple | None = No
     """Frame `index` of `render_clip(request)`, rendered alone (to check one written frame, or
     to render a clip's frames in several processes). `known`: the request's `scene_and_path`
     when the caller keeps it (it is built from the request otherwise, ~60 ms)."""
-    from prism.datasets.synthetic import frame_seed, render_frame
+    from prism.datasets.synthetic import frame_seed
 
+    render_frame, _ = _renderer(request)
     if not 0 <= index < request.n_frames:
         raise InputError("index", f"expected a frame index in [0, {request.n_frames}), got {index}")
     scene, path = known or scene_and_path(request)

@@ -20,7 +20,7 @@ from collections import deque
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Iterator
 
-from prism.datasets.synthetic.writers.common import ClipRequest, render_clip_frame, scene_and_path
+from prism.datasets.synthetic.writers.common import ClipRequest, prepare_renderer, render_clip_frame, scene_and_path
 from prism.pipeline.errors import PrismError
 from prism.pipeline.worker_pool import pool_processes, prepare_worker
 
@@ -71,6 +71,7 @@ class PooledRenderer:
 
     def __call__(self, request: ClipRequest) -> Iterator[Any]:
         if self._pool is None:
+            prepare_renderer(request)  # compiled kernels in the cache before the workers start
             self._pool = cf.ProcessPoolExecutor(max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
                                                 initializer=prepare_worker)
         return self._frames(self._pool, request)
