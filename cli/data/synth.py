@@ -15,6 +15,8 @@ from prism.core.errors import plural
 #: `--help` does not load the renderer and the dataset adapters behind it.
 LAYOUTS = ("hyperkvasir", "c3vd", "segcol", "endomapper")
 _LAYOUT_HELP = "Which dataset's layout to write: " + ", ".join(LAYOUTS) + "."
+#: `prism.datasets.synthetic.writers.RENDERERS` (a test keeps them equal), for the same reason.
+RENDERERS = ("fast", "reference")
 
 
 @app.command()
@@ -24,17 +26,25 @@ def synth(
                                show_default=False),
     clips: int = typer.Option(3, "--clips", metavar="N", help="Number of clips (sequences, videos)."),
     frames: int = typer.Option(None, "--frames", metavar="F", show_default=False,
-                               help="Frames per clip (default: 60; 40 for segcol, the length of its clips)."),
+                               help="Frames per clip (default: c3vd each sequence's real length clamped to "
+                                    "250-800, e.g. cecum_t1_a 276; endomapper 300; hyperkvasir 60; segcol 40, "
+                                    "the length of its clips)."),
     size: str = typer.Option(None, "--size", metavar="WxH", show_default=False,
                              help="Frame size in pixels (default: hyperkvasir 720x576, c3vd 675x540 = half the "
                                   "real 1350x1080, segcol 640x480, endomapper 720x540)."),
     speed: float = typer.Option(None, "--speed", metavar="MM_PER_FRAME", show_default=False, callback=finite,
-                                help="Mean camera speed, mm per frame (default: hyperkvasir 4, c3vd 0.5, "
-                                     "segcol 2, endomapper 0.5)."),
+                                help="Mean camera speed, mm per frame (default: hyperkvasir 4, c3vd 0.2 like the "
+                                     "real cecum_t1_a, segcol 2, endomapper 0.2). c3vd and endomapper cameras "
+                                     "vary it (0.1-0.7), pause, back up once and turn 5-60 degrees."),
     seed: int = typer.Option(0, "--seed", metavar="S", help="Same seed and options, same files."),
     workers: int = typer.Option(0, "--workers", metavar="N",
                                 help="Processes rendering frames (0: one per CPU core); the files are the same "
                                      "for any N."),
+    renderer: str = typer.Option(RENDERERS[0], "--renderer", metavar="|".join(RENDERERS),
+                                 help="fast: compiled rasterise-and-refine renderer (~10x fewer CPU-seconds a "
+                                      "frame; its first use on a machine compiles for ~20 s); reference: the "
+                                      "numpy ray marcher it is tested against. They agree to the tests' "
+                                      "tolerances, not byte for byte."),
 ) -> None:
     """Render a synthetic colon and write it exactly as a real dataset's release lays it out.
 
@@ -48,12 +58,12 @@ def synth(
     frame_size = parse_size(size) if size is not None else None
     n_workers = resolve_workers(workers)
     # Plan first so that every bad option is reported before anything is rendered.
-    planned = plan_clips(layout, clips, frames, frame_size, speed, seed)
+    planned = plan_clips(layout, clips, frames, frame_size, speed, seed, renderer)
     prepare_output(layout, out, planned)
     total = sum(clip.request.n_frames for clip in planned)
     with tqdm(total=total, desc=f"synth {spec.name}", unit="frame", leave=False) as bar:
         summary = write_dataset(layout, out, clips, frames, frame_size, speed, seed, progress=bar.update,
-                                workers=n_workers)
+                                workers=n_workers, renderer=renderer)
     _print_summary(summary)
 
 
