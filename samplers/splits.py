@@ -33,7 +33,7 @@ Three schemes (`--scheme`):
      frames above index 926 from disk), then drops the first and the last of those (the
      reference never used a frame without both temporal neighbours);
   2. the kept frames of all clips are concatenated, clips in the paper's video order
-     (`paper_video_order()`) and then any other clip by id;
+     (`prism.datasets.hyperkvasir.paper_video_order()`) and then any other clip by id;
   3. of the N concatenated frames, the first floor(96 N / 100) are train+val and the other
      N - floor(96 N / 100) are test (the test share is 4% rounded up); of the M train+val
      frames the first floor(9 M / 10) are train and the rest val (val is 10% rounded up).
@@ -54,7 +54,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from prism.datasets.hyperkvasir import paper_video_order, video_id as hyperkvasir_video_id
+from prism.datasets import hyperkvasir
 from prism.manifests.splits import SPLITS, official_split
 from prism.core.errors import InputError, plural
 from prism.samplers.clips import ClipInfo
@@ -254,10 +254,10 @@ def prism_split_sizes(total: int) -> tuple[int, int, int]:
 
 def prism_order(clips: Iterable[ClipInfo]) -> list[ClipInfo]:
     """Clips in the reference's concatenation order: the paper's videos first, in its order."""
-    rank = {video: i for i, video in enumerate(paper_video_order())}
+    rank = {video: i for i, video in enumerate(hyperkvasir.paper_video_order())}
 
     def key(clip: ClipInfo):
-        video = hyperkvasir_video_id(clip.clip_id) or hyperkvasir_video_id(clip.video)
+        video = hyperkvasir.video_id(clip.clip_id) or hyperkvasir.video_id(clip.video)
         return (0, rank[video], clip.clip_id) if video in rank else (1, 0, clip.clip_id)
 
     return sorted(clips, key=key)
