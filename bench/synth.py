@@ -6,9 +6,14 @@
 First, the two renderers side by side (`--compare N` frames, 0 to skip): CPU-seconds per frame
 of the reference (render.py) and of the fast renderer (fast.py) on the same C3VD-like clip
 (C3VD's camera at `--compare-size`, octagon field, 0.5 mm a frame, occlusion on), frame by
-frame in turn so that both see the same load, and their ratio. The fast renderer's per-camera
-tables (built once per camera and field, then cached) are timed apart; one warm-up frame of
-each is not counted. `--layouts` with no names skips the per-layout table.
+frame in turn so that both see the same load, and their ratio. The fast renderer's compiled
+kernels (numba: compiled on a machine's first use, then loaded from its cache) and its
+per-camera tables (built once per camera and field) are timed apart; one warm-up frame of each
+is not counted. Then their agreement on clean renders (noise and vignetting off) of two frames
+of that clip, with the previous pose as the occlusion's next one: PSNR, valid pixels that
+differ, depth differences where both see the wall, fold-edge pixels and how far each is from
+the other renderer's nearest, occluded pixels. `--layouts` with no names skips the per-layout
+table.
 
 The baseline renders the same clips without writing anything, so the ratio of the two rates
 is what putting frames on disk (PNG/TIFF, video encoding, polyline tracing) costs. The
@@ -27,7 +32,11 @@ import time
 from pathlib import Path
 
 from prism.datasets.synthetic import frame_seed, make_path, make_scene, render_frame, required_length_mm
-from prism.datasets.synthetic.fast import _lens, render_frame_fast
+import numpy as np
+from scipy import ndimage
+
+from prism.datasets.synthetic import RenderOptions
+from prism.datasets.synthetic.fast import _lens, render_frame_fast, warm_up
 from prism.datasets.synthetic.writers import LAYOUTS, parse_size, plan_clips, render_clip, write_dataset
 from prism.datasets.synthetic.writers.c3vd import camera as c3vd_camera
 
@@ -40,6 +49,7 @@ def compare_renderers(frames: int, size: tuple[int, int], seed: int) -> dict:
     cam = c3vd_camera(size)
     scene = make_scene(seed, length_mm=max(600.0, required_length_mm(frames + 2, 0.5)))
     path = make_path(scene, frames + 2, 0.5, seed)
+    kernels = warm_up()
     start = time.process_time()
     _lens(cam, "octagon")
     tables = time.process_time() - start
@@ -51,7 +61,27 @@ def compare_renderers(frames: int, size: tuple[int, int], seed: int) -> dict:
             if i:  # frame 0 warms both up
                 spent[name] += time.process_time() - start
     ref, fast = spent["reference"] / frames, spent["fast"] / frames
-    return {"reference": ref, "fast": fast, "ratio": ref / fast, "tables": tables, "frames": frames}
+    agree = [agreement(scene, cam, path, i) for i in (1, frames)]
+    return {"reference": ref, "fast": fast, "ratio": ref / fast, "tables": tables, "kernels": kernels,
+            "frames": frames, "agreement": agree}
+
+
+def agreement(scene, cam, path, i: int) -> dict:
+    """How clean renders of frame i by both renderers agree (see module doc)."""
+    args = dict(seed=1, field="octagon", options=RenderOptions.clean(), next_pose=path.poses[i - 1])
+    ref = render_frame(scene, cam, path.poses[i], **args)
+    fast = render_frame_fast(scene, cam, path.poses[i], **args)
+    mse = np.mean((ref.rgb.astype(np.float64) - fast.rgb) ** 2)
+    both = (ref.valid > 0) & (fast.valid > 0)
+    diff = np.abs(ref.depth.astype(np.float64) - fast.depth)[both]
+    # Distance of each fold-edge pixel to the other renderer's nearest one, pixels.
+    far = [ndimage.distance_transform_edt(b.fold_edges == 0)[a.fold_edges > 0].max(initial=0.0)
+           for a, b in ((ref, fast), (fast, ref))]
+    return {"frame": i, "psnr": float(10 * np.log10(255.0**2 / mse)), "valid_diff": int((ref.valid != fast.valid).sum()),
+            "valid": int(ref.valid.sum()), "depth_median": float(np.median(diff)), "depth_over_0_1": int((diff > 0.1).sum()),
+            "edges": (int(ref.fold_edges.sum()), int(fast.fold_edges.sum())), "edge_far_px": max(far),
+            "occluded": (int((ref.occlusion > 0).sum()), int((fast.occlusion > 0).sum()),
+                         int(((ref.occlusion > 0) & (fast.occlusion == 0)).sum()))}
 
 
 def _render_only(layout: str, clips: int, frames: int, size: tuple[int, int], seed: int):
@@ -91,7 +121,13 @@ def main() -> None:
         print(f"renderers at {w}x{h} (C3VD camera, octagon field, 0.5 mm/frame, occlusion), CPU s/frame over "
               f"{res['frames']} frames after one warm-up:")
         print(f"  reference {res['reference']:.3f}   fast {res['fast']:.3f}   ratio {res['ratio']:.1f}"
-              f"   (fast's per-camera tables, once: {res['tables']:.3f} s)")
+              f"   (fast, once: kernels {res['kernels']:.2f} s, per-camera tables {res['tables']:.3f} s)")
+        print("  clean renders, fast against reference:")
+        for a in res["agreement"]:
+            print(f"    frame {a['frame']}: PSNR {a['psnr']:.1f} dB, valid differs at {a['valid_diff']} of {a['valid']} px, "
+                  f"depth median {a['depth_median']:.1e} mm and {a['depth_over_0_1']} px > 0.1 mm, fold edges "
+                  f"{a['edges'][0]}/{a['edges'][1]} px (farthest {a['edge_far_px']:.1f} px from the other's), "
+                  f"occluded {a['occluded'][0]}/{a['occluded'][1]} px ({a['occluded'][2]} of the reference's missed)")
     if not args.layouts:
         return
     out = args.out or Path(tempfile.mkdtemp(prefix="prism-bench-synth-"))

@@ -63,6 +63,8 @@ from prism.pipeline.errors import InputError
 
 logger = logging.getLogger(__name__)
 
+OCC_ZOOM = 1.0  # resolution of the occlusion raster, relative to the image (0.5 misses occluded points)
+
 
 
 def _camera_s(scene: ColonScene, origin: np.ndarray) -> float:
@@ -85,11 +87,12 @@ def _lens_tables(lens) -> tuple:
     return cached
 
 
-def _draw(lut, verts, grads, tris, use_tri, centre, rot, width, height, shift=(0.0, 0.0)):
-    """Rasterise the triangles `use_tri` of the mesh seen from `centre`: (zbuf, win, bary)."""
+def _draw(lut, verts, grads, tris, use_tri, centre, rot, width, height, shift=(0.0, 0.0), zoom=1.0):
+    """Rasterise the triangles `use_tri` of the mesh seen from `centre` on a (height, width)
+    grid of the image's pixels x zoom + shift: (zbuf, win, bary)."""
     uv = np.empty((len(verts), 2))
     dist = np.empty(len(verts))
-    project_points(*lut, verts, centre, rot, np.asarray(shift, dtype=np.float64), 1.0, uv, dist)
+    project_points(*lut, verts, centre, rot, np.asarray(shift, dtype=np.float64), float(zoom), uv, dist)
     front = np.einsum("ij,ij->i", grads, verts - centre) < 0
     use = use_tri & (front[tris[:, 0]] | front[tris[:, 1]] | front[tris[:, 2]])
     zbuf = np.full(width * height, np.inf)
@@ -172,11 +175,13 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
     if also is not None and hp.size:
         # The occlusion raster: the current orientation and lens from the next centre, on a grid
         # a quarter image wider on each side (walls beside the camera occlude from behind it).
-        mx, my = width // 4, height // 4
-        gw, gh = width + 2 * mx, height + 2 * my
-        zb2, _, _ = _draw(lut, verts, grads, tris, ~is_cap, also, rot, gw, gh, shift=(mx, my))
+        zoom = OCC_ZOOM
+        gw0, gh0 = int(np.ceil(width * zoom)), int(np.ceil(height * zoom))
+        mx, my = gw0 // 4, gh0 // 4
+        gw, gh = gw0 + 2 * mx, gh0 + 2 * my
+        zb2, _, _ = _draw(lut, verts, grads, tris, ~is_cap, also, rot, gw, gh, shift=(mx, my), zoom=zoom)
         hidden = np.zeros(hp.size, dtype=np.bool_)
-        occluded(tabs, *lut, zb2, gw, gh, np.array([mx, my], dtype=np.float64), 1.0, np.ascontiguousarray(also),
+        occluded(tabs, *lut, zb2, gw, gh, np.array([mx, my], dtype=np.float64), zoom, np.ascontiguousarray(also),
                  origin, rot, rays, t_hit, s_hit, hp, hidden)
         occlusion[pix[hp[hidden]]] = 255
     rgb = np.zeros((height, width, 3), dtype=np.uint8)
