@@ -6,8 +6,8 @@ surface with its shading and ground truth, and the occlusion test.
   every iterate. After a step e the distance left to the wall is at most
   kappa e^2 / (2 cos), kappa the wall's curvature (< KAPPA_MAX) and cos the cosine of the
   incidence; a ray is settled once that bound is below `NEWTON_ERR_MM` (1.2 evaluations of
-  f a pixel on average at 360x288). A settled pixel is shaded at once from that last
-  evaluation: its normal, texture and fold coordinates are those of a point at most
+  f a pixel on average at 360x288). A settled pixel is shaded (in a second pass) from that
+  last evaluation: its normal, texture and fold coordinates are those of a point at most
   sqrt(2 NEWTON_ERR_MM / KAPPA_MAX) = 0.03 mm from the hit along the ray; its depth and light
   falloff use the final t. A ray that grazes the wall, leaves the seed's
   neighbourhood (1 mm) or does not settle in `NEWTON_ITERS` steps is left to
@@ -15,7 +15,7 @@ surface with its shading and ground truth, and the occlusion test.
 - `occluded`: whether the wall hides a point from another centre (f sampled every
   `OCC_STEP_MM` along the segment around the nearest wall the mesh shows there).
 
-Shading (`_shade_one`) is render._light's image formation, the z-depth and the fold
+Shading (`_shade_at`) is render._light's image formation, the z-depth and the fold
 coordinates (scene._fold_info).
 """
 
@@ -64,13 +64,11 @@ def _power(x, n):
 
 
 @nb.njit(**INLINE)
-def _shade_one(cl, folds, fold_next, geo, tex, rot, d, rz, t, e, q, light, out32, out64, vec32, linear, fold_id):
-    """Shade pixel q seen along d (3,) at distance t, from evaluate's result e near the hit."""
+def _shade_at(folds, fold_next, tex, rot, d, rz, t, s, c, sn, i, nx, ny, nz, q, light, out32, out64, vec32, linear,
+              fold_id):
+    """Shade pixel q seen along d (3,) at distance t, where the wall has tube coordinates s,
+    phi (as c, sn; table index i) and unit normal (nx, ny, nz) (world)."""
     large, mid, fine, big, small, wet_layer, cells, col, par = tex
-    s, c, sn = e[1], e[3], e[4]
-    gx, gy, gz = gradient(cl, geo, e)
-    inv = 1.0 / math.sqrt(gx * gx + gy * gy + gz * gz)
-    nx, ny, nz = gx * inv, gy * inv, gz * inv
     cos = min(max(-(nx * d[0] + ny * d[1] + nz * d[2]), 0.0), 1.0)
     falloff = (light[0] / t) ** 2
     shading = min(max(cos * falloff, 0.0), 1.0)
@@ -85,7 +83,7 @@ def _shade_one(cl, folds, fold_next, geo, tex, rot, d, rz, t, e, q, light, out32
     linear[q, 0] = ar * light[1] * shading + spec
     linear[q, 1] = ag * light[2] * shading + spec
     linear[q, 2] = ab * light[3] * shading + spec
-    fid, fx, fh, fl = fold_info(folds, fold_next, s, c, sn, e[5])
+    fid, fx, fh, fl = fold_info(folds, fold_next, s, c, sn, i)
     fold_id[q] = fid
     out64[0, q], out64[1, q], out64[2, q], out64[3, q] = t, fx, fh, fl
 
@@ -107,6 +105,10 @@ def trace_pixels(tabs, tex, origin, rot, rays, pix, zbuf, win, bary, tris, svals
     images at pix: out32 (3, H*W) float32 z-depth, shading, specular; out64 (4, H*W) float64
     t, fold x, fold height, fold lift; vec32 (2, H*W, 3) float32 albedo and camera-frame
     normal; linear (H*W, 3) float64 linear RGB; fold_id (H*W,) int64.
+
+    Two passes, Newton's method for every pixel and then the shading (shorter loop bodies
+    let the processor overlap neighbouring pixels a little: ~5% faster than one fused loop,
+    measured).
     """
     cl, folds, fold_next, polyps, polyp_near, geo = unmanaged_scene(tabs)
     texv = unmanaged_texture(tex)
@@ -115,14 +117,15 @@ def trace_pixels(tabs, tex, origin, rot, rays, pix, zbuf, win, bary, tris, svals
         unmanaged(is_cap)
     lt, o32, o64, v32, lin, fid = unmanaged(light), unmanaged(out32), unmanaged(out64), unmanaged(vec32), \
         unmanaged(linear), unmanaged(fold_id)
+    m = rv.shape[0]
+    state = np.empty((m, 6))  # settled pixels: cos phi, sin phi, table index, unit normal (world)
     d = np.empty(3)
-    for k in range(rv.shape[0]):
+    for k in range(m):
         q = pix[k]
         rz = rv[k, 2]
         for j in range(3):
             d[j] = r[j, 0] * rv[k, 0] + r[j, 1] * rv[k, 1] + r[j, 2] * rv[k, 2]
         tri = wn[q]
-        t_max = max_depth / rz
         if tri < 0 or cap[tri]:
             # No triangle, or the far cap: nothing nearer than the mesh's end unless it is
             # nearer than the depth cap.
@@ -149,14 +152,22 @@ def trace_pixels(tabs, tex, origin, rot, rays, pix, zbuf, win, bary, tris, svals
                 break
             if step * step * KAPPA_MAX <= 2.0 * NEWTON_ERR_MM * (-slope / gn):
                 status[k] = 0
-                if tk <= t_max:
+                if tk <= max_depth / rz:
                     status[k] = 1
                     t[k], s[k] = tk, sk
-                    _shade_one(cl, folds, fold_next, geo, texv, r, d, rz, tk, e, q, lt, o32, o64, v32, lin, fid)
+                    state[k, 0], state[k, 1], state[k, 2] = e[3], e[4], e[5]
+                    state[k, 3], state[k, 4], state[k, 5] = gx / gn, gy / gn, gz / gn
                 break
+    for k in range(m):
+        if status[k] != 1:
+            continue
+        for j in range(3):
+            d[j] = r[j, 0] * rv[k, 0] + r[j, 1] * rv[k, 1] + r[j, 2] * rv[k, 2]
+        _shade_at(folds, fold_next, texv, r, d, rv[k, 2], t[k], s[k], state[k, 0], state[k, 1], int(state[k, 2]),
+                  state[k, 3], state[k, 4], state[k, 5], pix[k], lt, o32, o64, v32, lin, fid)
 
 
-_shade_call = nb.njit(**JIT)(_shade_one.py_func)  # called, not inlined, by `shade` (a few rays a frame)
+_shade_call = nb.njit(**JIT)(_shade_at.py_func)  # called, not inlined, by `shade` (a few rays a frame)
 
 
 @nb.njit(**JIT)
@@ -170,8 +181,10 @@ def shade(tabs, tex, origin, rot, dirs, rz, t, s, pix, light, out32, out64, vec3
         d = dirs[k]
         e = evaluate_call(cl, folds, fold_next, polyps, polyp_near, geo, o[0] + t[k] * d[0], o[1] + t[k] * d[1],
                           o[2] + t[k] * d[2], s[k], 2)
-        _shade_call(cl, folds, fold_next, geo, texv, r, d, rz[k], t[k], e, pix[k], light, out32, out64, vec32, linear,
-                   fold_id)
+        gx, gy, gz = gradient(cl, geo, e)
+        gn = math.sqrt(gx * gx + gy * gy + gz * gz)
+        _shade_call(folds, fold_next, texv, r, d, rz[k], t[k], e[1], e[3], e[4], e[5], gx / gn, gy / gn, gz / gn,
+                    pix[k], light, out32, out64, vec32, linear, fold_id)
 
 
 @nb.njit(**JIT)
