@@ -14,7 +14,8 @@ Two experiments, each with the real commands (in this process), into one work fo
 2. The paper's interval finding, in kind: on slow-motion clips (C3VD-like, 0.25 mm/frame),
    the baseline trained at interval 10 beats the same training at interval 1.
 
-    OMP_NUM_THREADS=1 python bench/learning.py       # both parts, about 45 minutes on 2 CPU cores
+    OMP_NUM_THREADS=1 python bench/learning.py       # both parts
+    OMP_NUM_THREADS=1 python bench/learning.py --parts learning --steps 200   # 14 min on a shared 2-core VM
     OMP_NUM_THREADS=1 python bench/learning.py --parts intervals   # the interval experiment alone (13 min)
 """
 
