@@ -199,8 +199,8 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
 def warm_up() -> float:
     """Compile every kernel of the fast renderer, or load them from numba's cache (cache=True:
     the compiled code is kept in the package's __pycache__), by rendering one small frame with
-    occlusion. The first use on a machine compiles for ~20 CPU-seconds; afterwards a process
-    loads them in ~0.5 s. Call it before starting worker processes, so that they find the
+    occlusion. The first use on a machine compiles for ~27 CPU-seconds (measured on a 2-core
+    Zen 5 VM); afterwards a process loads them in ~0.6 s. Call it before starting worker processes, so that they find the
     cache filled instead of each compiling the same code. Returns the CPU seconds it took."""
     from prism.datasets.synthetic.path import make_path
     from prism.datasets.synthetic.scene import make_scene

@@ -42,7 +42,7 @@ def synth(
                                      "for any N."),
     renderer: str = typer.Option(RENDERERS[0], "--renderer", metavar="|".join(RENDERERS),
                                  help="fast: compiled rasterise-and-refine renderer (~10x fewer CPU-seconds a "
-                                      "frame; its first use on a machine compiles for ~20 s); reference: the "
+                                      "frame; its first use on a machine compiles for ~30 CPU-s); reference: the "
                                       "numpy ray marcher it is tested against. They agree to the tests' "
                                       "tolerances, not byte for byte."),
 ) -> None:
