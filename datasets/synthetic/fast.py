@@ -19,7 +19,7 @@ four steps:
    model by a lookup table over the stereographic chart of directions (fast_mesh._Lens, built
    once per camera and field); triangles whose vertices all face away from the camera are
    dropped, and the nearest triangle wins each pixel centre.
-3. Refine and shade (jit_pixels.trace_pixels). From the winner's interpolated distance and
+3. Refine and shade (jit_pixels.trace_pixels, jit_pixels.shade_pixels). From the winner's interpolated distance and
    arc length, Newton's method along the pixel's own ray on the scene's f (the function the
    reference tracer finds the zeros of), with the exact gradient at each iterate, until the
    depth is within 1e-3 mm (1.2 evaluations of f a pixel on average); then the exact normal,
@@ -54,7 +54,7 @@ import numpy as np
 from prism.datasets.synthetic.fast_mesh import _in_frame, _lens, _mesh, _plan
 from prism.datasets.synthetic.jit_image import encode, fold_edges, gamma_table, project_points, raster
 from prism.datasets.synthetic.jit_march import march_tables, settle
-from prism.datasets.synthetic.jit_pixels import occluded, shade, trace_pixels
+from prism.datasets.synthetic.jit_pixels import occluded, shade_pixels, trace_pixels
 from prism.datasets.synthetic.jit_scene import scene_tables, texture_tables
 from prism.datasets.synthetic.path import CameraPath
 from prism.datasets.synthetic.render import RenderedFrame, RenderOptions, _check_pose, frame_seed
@@ -142,26 +142,25 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
     images = (out32, out64, vec32, linear, fold_id)
     light = np.array([options.light_mm, *options.light_rgb, options.specular, options.shininess], dtype=np.float64)
     t_hit, s_hit = np.zeros(pix.size), np.zeros(pix.size)
+    state = np.zeros((pix.size, 6))
     status = np.zeros(pix.size, dtype=np.int8)
-    trace_pixels(tabs, tex, origin, rot, rays, pix, zbuf, win, bary, tris, svals, is_cap,
-                 float(options.max_depth_mm), light, *images, t_hit, s_hit, status)
+    trace_pixels(tabs, origin, rot, rays, pix, zbuf, win, bary, tris, svals, is_cap, float(options.max_depth_mm),
+                 t_hit, s_hit, state, status)
     # Rays Newton's method could not settle (they graze the wall near the seed), pixels with
     # no triangle and caps nearer than the depth cap: the reference's method, ray by ray.
     # (Called even with no such ray, so that a first frame compiles every kernel: see warm_up.)
     redo = np.nonzero(status >= 2)[0]
-    d_redo = np.ascontiguousarray(_in_frame(rays[redo], rot.T))
     rz = np.ascontiguousarray(rays[redo, 2])
-    t_r, s_r, hit_r = np.zeros(redo.size), np.zeros(redo.size), np.zeros(redo.size, dtype=np.bool_)
-    settle(tabs, march_tables(scene), origin, d_redo, t_hit[redo], s_hit[redo], status[redo] == 2, s_cam,
-           options.max_depth_mm / rz, t_r, s_r, hit_r)
+    t_r, s_r, state_r = np.zeros(redo.size), np.zeros(redo.size), np.zeros((redo.size, 6))
+    hit_r = np.zeros(redo.size, dtype=np.bool_)
+    settle(tabs, march_tables(scene), origin, np.ascontiguousarray(_in_frame(rays[redo], rot.T)), t_hit[redo],
+           s_hit[redo], status[redo] == 2, s_cam, options.max_depth_mm / rz, t_r, s_r, state_r, hit_r)
     if redo.size:
         logger.debug("fast render: %d rays settled ray by ray (%d without a seed), %d hits", redo.size,
                      int((status[redo] == 4).sum()), int(hit_r.sum()))
     status[redo] = np.where(hit_r, 1, 0)
-    got = redo[hit_r]
-    t_hit[got], s_hit[got] = t_r[hit_r], s_r[hit_r]
-    shade(tabs, tex, origin, rot, np.ascontiguousarray(d_redo[hit_r]), rz[hit_r], t_r[hit_r], s_r[hit_r], pix[got],
-          light, *images)
+    t_hit[redo], s_hit[redo], state[redo] = t_r, s_r, state_r
+    shade_pixels(tabs, tex, rot, rays, pix, status, t_hit, s_hit, state, light, *images)
     hp = np.nonzero(status == 1)[0]
 
     shape = (height, width)
@@ -199,7 +198,7 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
 def warm_up() -> float:
     """Compile every kernel of the fast renderer, or load them from numba's cache (cache=True:
     the compiled code is kept in the package's __pycache__), by rendering one small frame with
-    occlusion. The first use on a machine compiles for ~27 CPU-seconds (measured on a 2-core
+    occlusion. The first use on a machine compiles for ~23 CPU-seconds (measured on a 2-core
     Zen 5 VM); afterwards a process loads them in ~0.6 s. Call it before starting worker processes, so that they find the
     cache filled instead of each compiling the same code. Returns the CPU seconds it took."""
     from prism.datasets.synthetic.path import make_path

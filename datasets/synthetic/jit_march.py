@@ -21,7 +21,7 @@ import math
 import numba as nb
 import numpy as np
 
-from prism.datasets.synthetic.jit_scene import INLINE, JIT, unmanaged, unmanaged_scene
+from prism.datasets.synthetic.jit_scene import INLINE, JIT, gradient, unmanaged, unmanaged_scene
 from prism.datasets.synthetic.jit_scene import evaluate_call as evaluate
 from prism.datasets.synthetic.scene import LOCAL_WINDOW_MM, RMIN_WINDOWS_MM, ColonScene
 from prism.datasets.synthetic.trace import _F_TOL, _MAX_MARCH, _REFINE_ITERS, _SAFETY, _T_TOL, MIN_STEP_MM, \
@@ -94,12 +94,13 @@ def _regula_falsi(cl, folds, fold_next, polyps, polyp_near, geo, o, d, lo, hi, f
 
 
 @nb.njit(**JIT)
-def settle(tabs, march, origin, dirs, t_seed, s_seed, has_seed, s_cam, t_max, t_out, s_out, hit):
+def settle(tabs, march, origin, dirs, t_seed, s_seed, has_seed, s_cam, t_max, t_out, s_out, state, hit):
     """First hits of the rays the mesh could not settle (module doc).
 
     dirs (m, 3) unit world rays from origin (3,); t_seed, s_seed (m,) the mesh's guesses
-    where has_seed[k]; s_cam the camera's arc length; t_max (m,) mm. Writes t_out, s_out (m,)
-    and hit (m,) bool.
+    where has_seed[k]; s_cam the camera's arc length; t_max (m,) mm. Writes t_out, s_out (m,),
+    hit (m,) bool and, for hits, state (m, 6) as jit_pixels.trace_pixels does (cos phi, sin phi,
+    table index, unit normal at the hit).
     """
     cl, folds, fold_next, polyps, polyp_near, geo = unmanaged_scene(tabs)
     bounds, params = unmanaged(march[0]), unmanaged(march[1])
@@ -133,8 +134,14 @@ def settle(tabs, march, origin, dirs, t_seed, s_seed, has_seed, s_cam, t_max, t_
             t_next = min(t + (step if step > 0.0 else _free_step(bounds, params, e[5], e[2], f, t)), t_max[k])
             e = _at(cl, folds, fold_next, polyps, polyp_near, geo, o, d, t_next, s, 2)
             if e[0] <= 0.0:
-                t_out[k], s_out[k] = _regula_falsi(cl, folds, fold_next, polyps, polyp_near, geo, o, d,
-                                                   t, t_next, f, e[0], s)
-                hit[k] = t_out[k] <= t_max[k]
+                t_hit, s_hit = _regula_falsi(cl, folds, fold_next, polyps, polyp_near, geo, o, d, t, t_next, f, e[0],
+                                             s)
+                hit[k] = t_hit <= t_max[k]
+                e = _at(cl, folds, fold_next, polyps, polyp_near, geo, o, d, t_hit, s_hit, 2)
+                gx, gy, gz = gradient(cl, geo, e)
+                gn = math.sqrt(gx * gx + gy * gy + gz * gz)
+                t_out[k], s_out[k] = t_hit, e[1]
+                state[k, 0], state[k, 1], state[k, 2] = e[3], e[4], e[5]
+                state[k, 3], state[k, 4], state[k, 5] = gx / gn, gy / gn, gz / gn
                 break
             t, f, s = t_next, e[0], e[1]

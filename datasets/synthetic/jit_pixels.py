@@ -11,7 +11,8 @@ surface with its shading and ground truth, and the occlusion test.
   sqrt(2 NEWTON_ERR_MM / KAPPA_MAX) = 0.03 mm from the hit along the ray; its depth and light
   falloff use the final t. A ray that grazes the wall, leaves the seed's
   neighbourhood (1 mm) or does not settle in `NEWTON_ITERS` steps is left to
-  jit_march.settle, and shaded by `shade`.
+  jit_march.settle.
+- `shade_pixels`: the shading of every hit, in a pass of its own.
 - `occluded`: whether the wall hides a point from another centre (f sampled every
   `OCC_STEP_MM` along the segment around the nearest wall the mesh shows there).
 
@@ -32,7 +33,6 @@ from prism.datasets.synthetic.jit_scene import (
     JIT,
     albedo_wet,
     evaluate,
-    evaluate_call,
     fold_info,
     gradient,
     unmanaged,
@@ -89,38 +89,25 @@ def _shade_at(folds, fold_next, tex, rot, d, rz, t, s, c, sn, i, nx, ny, nz, q, 
 
 
 @nb.njit(**JIT)
-def trace_pixels(tabs, tex, origin, rot, rays, pix, zbuf, win, bary, tris, svals, is_cap, max_depth, light,
-                 out32, out64, vec32, linear, fold_id, t, s, status):
-    """Seed, refine and shade every pixel of the field (module doc).
+def trace_pixels(tabs, origin, rot, rays, pix, zbuf, win, bary, tris, svals, is_cap, max_depth, t, s, state, status):
+    """Seed and refine every pixel of the field (module doc).
 
-    tabs, tex: jit_scene.scene_tables, texture_tables; origin (3,) mm; rot (3, 3)
-    camera-to-world; rays (m, 3) the field's unit rays (camera frame) at flat pixel indices
-    pix (m,); zbuf, win, bary: jit_image.raster's output for the frame's mesh (tris (n, 3),
-    vertex arc lengths svals, is_cap (n,) bool); max_depth the z-depth cap, mm; light (6,):
-    light_mm, light RGB (3), specular k_s, shininess.
+    tabs: jit_scene.scene_tables; origin (3,) mm; rot (3, 3) camera-to-world; rays (m, 3) the
+    field's unit rays (camera frame) at flat pixel indices pix (m,); zbuf, win, bary:
+    jit_image.raster's output for the frame's mesh (tris (n, 3), vertex arc lengths svals,
+    is_cap (n,) bool); max_depth the z-depth cap, mm.
 
-    Writes t, s (m,) (the hit, or the mesh's seed where status is 2) and status (m,) int8:
-    1 a hit, shaded; 0 no wall within the depth cap; 2 Newton's method failed near a seed;
-    4 no triangle or a cap nearer than the depth cap (no seed). Shading goes into the flat
-    images at pix: out32 (3, H*W) float32 z-depth, shading, specular; out64 (4, H*W) float64
-    t, fold x, fold height, fold lift; vec32 (2, H*W, 3) float32 albedo and camera-frame
-    normal; linear (H*W, 3) float64 linear RGB; fold_id (H*W,) int64.
-
-    Two passes, Newton's method for every pixel and then the shading (shorter loop bodies
-    let the processor overlap neighbouring pixels a little: ~5% faster than one fused loop,
-    measured).
+    Writes t, s (m,) (the hit, or the mesh's seed where status is 2), status (m,) int8: 1 a
+    hit; 0 no wall within the depth cap; 2 Newton's method failed near a seed; 4 no triangle
+    or a cap nearer than the depth cap (no seed); and for hits state (m, 6): cos phi, sin phi,
+    the table index of s, the unit normal (world), for `shade_pixels`.
     """
     cl, folds, fold_next, polyps, polyp_near, geo = unmanaged_scene(tabs)
-    texv = unmanaged_texture(tex)
     o, r, rv = unmanaged(origin), unmanaged(rot), unmanaged(rays)
     zb, wn, by, tr, sv, cap = unmanaged(zbuf), unmanaged(win), unmanaged(bary), unmanaged(tris), unmanaged(svals), \
         unmanaged(is_cap)
-    lt, o32, o64, v32, lin, fid = unmanaged(light), unmanaged(out32), unmanaged(out64), unmanaged(vec32), \
-        unmanaged(linear), unmanaged(fold_id)
-    m = rv.shape[0]
-    state = np.empty((m, 6))  # settled pixels: cos phi, sin phi, table index, unit normal (world)
     d = np.empty(3)
-    for k in range(m):
+    for k in range(rv.shape[0]):
         q = pix[k]
         rz = rv[k, 2]
         for j in range(3):
@@ -158,33 +145,33 @@ def trace_pixels(tabs, tex, origin, rot, rays, pix, zbuf, win, bary, tris, svals
                     state[k, 0], state[k, 1], state[k, 2] = e[3], e[4], e[5]
                     state[k, 3], state[k, 4], state[k, 5] = gx / gn, gy / gn, gz / gn
                 break
-    for k in range(m):
+
+
+@nb.njit(**JIT)
+def shade_pixels(tabs, tex, rot, rays, pix, status, t, s, state, light, out32, out64, vec32, linear, fold_id):
+    """Shade the hits (status 1) of `trace_pixels` (and of jit_march.settle) from their t, s
+    and state (see trace_pixels; the same arguments). tex: jit_scene.texture_tables; light
+    (6,): light_mm, light RGB (3), specular k_s, shininess. Writes the flat images at pix:
+    out32 (3, H*W) float32 z-depth, shading, specular; out64 (4, H*W) float64 t, fold x, fold
+    height, fold lift; vec32 (2, H*W, 3) float32 albedo and camera-frame normal; linear
+    (H*W, 3) float64 linear RGB; fold_id (H*W,) int64.
+
+    A pass of its own, after Newton's method for every pixel: shorter loop bodies let the
+    processor overlap neighbouring pixels a little (~5% faster than one fused loop, measured).
+    """
+    cl, folds, fold_next, polyps, polyp_near, geo = unmanaged_scene(tabs)
+    texv = unmanaged_texture(tex)
+    r, rv, st = unmanaged(rot), unmanaged(rays), unmanaged(state)
+    lt, o32, o64, v32, lin, fid = unmanaged(light), unmanaged(out32), unmanaged(out64), unmanaged(vec32), \
+        unmanaged(linear), unmanaged(fold_id)
+    d = np.empty(3)
+    for k in range(rv.shape[0]):
         if status[k] != 1:
             continue
         for j in range(3):
             d[j] = r[j, 0] * rv[k, 0] + r[j, 1] * rv[k, 1] + r[j, 2] * rv[k, 2]
-        _shade_at(folds, fold_next, texv, r, d, rv[k, 2], t[k], s[k], state[k, 0], state[k, 1], int(state[k, 2]),
-                  state[k, 3], state[k, 4], state[k, 5], pix[k], lt, o32, o64, v32, lin, fid)
-
-
-_shade_call = nb.njit(**JIT)(_shade_at.py_func)  # called, not inlined, by `shade` (a few rays a frame)
-
-
-@nb.njit(**JIT)
-def shade(tabs, tex, origin, rot, dirs, rz, t, s, pix, light, out32, out64, vec32, linear, fold_id):
-    """Shade the hits k (ray dirs[k], length t[k] mm, arc length guess s[k]) as trace_pixels
-    does (same arguments), from an evaluation at the hit itself."""
-    cl, folds, fold_next, polyps, polyp_near, geo = unmanaged_scene(tabs)
-    texv = unmanaged_texture(tex)
-    o, r = unmanaged(origin), unmanaged(rot)
-    for k in range(dirs.shape[0]):
-        d = dirs[k]
-        e = evaluate_call(cl, folds, fold_next, polyps, polyp_near, geo, o[0] + t[k] * d[0], o[1] + t[k] * d[1],
-                          o[2] + t[k] * d[2], s[k], 2)
-        gx, gy, gz = gradient(cl, geo, e)
-        gn = math.sqrt(gx * gx + gy * gy + gz * gz)
-        _shade_call(folds, fold_next, texv, r, d, rz[k], t[k], e[1], e[3], e[4], e[5], gx / gn, gy / gn, gz / gn,
-                    pix[k], light, out32, out64, vec32, linear, fold_id)
+        _shade_at(folds, fold_next, texv, r, d, rv[k, 2], t[k], s[k], st[k, 0], st[k, 1], int(st[k, 2]),
+                  st[k, 3], st[k, 4], st[k, 5], pix[k], lt, o32, o64, v32, lin, fid)
 
 
 @nb.njit(**JIT)
