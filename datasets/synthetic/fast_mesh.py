@@ -1,9 +1,10 @@
-"""Steps 1 and 2 of the fast renderer (`fast.py`, whose module doc describes the method): the
-wall's parametric mesh, diced for the view (`_plan`, `_mesh`), and its rasterisation through any
-camera model by a lookup table over the stereographic chart of directions (`_Lens`, `_raster`).
+"""Step 1 of the fast renderer (`fast.py`, whose module doc describes the method): the wall's
+parametric mesh, diced for the view (`_plan`, `_mesh`), and what a camera contributes to every
+frame (`_Lens`: its rays and a lookup table over the stereographic chart of directions, through
+which jit_image.project_points projects the mesh).
 
-Split from fast.py by job: this module makes the mesh and says which triangle each pixel sees;
-fast.py refines every pixel on the exact surface, finds occlusion and forms the image.
+Split from fast.py by job: this module makes the mesh; fast.py rasterises it, refines every
+pixel on the exact surface, finds occlusion and forms the image (with the jit_* kernels).
 """
 
 from __future__ import annotations
@@ -64,33 +65,6 @@ class _Lens:
         # The field's pixels (flat indices) and their rays as three columns, for every frame.
         self.pix = np.nonzero(self.ok.ravel())[0]
         self.ray_cols = [np.ascontiguousarray(self.rays.reshape(-1, 3)[self.pix, k]) for k in range(3)]
-
-    def project(self, p: np.ndarray):
-        """(m, 3) camera-frame points (any unit) -> u, v (m,) pixels; NaN outside the table
-        or the camera's valid field. Bilinear in the table (error ~1e-3 px)."""
-        x, y, z = p[:, 0], p[:, 1], p[:, 2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = self.lut_scale / (np.sqrt(x * x + y * y + z * z) + z)
-            gx = x * inv + self.sig_max * self.lut_scale
-            gy = y * inv + self.sig_max * self.lut_scale
-        n = _LUT_CELLS
-        inside = (gx >= 0) & (gx < n) & (gy >= 0) & (gy < n)
-        np.clip(np.nan_to_num(gx, copy=False), 0.0, n - 1e-9, out=gx)
-        np.clip(np.nan_to_num(gy, copy=False), 0.0, n - 1e-9, out=gy)
-        ix = gx.astype(np.intp)
-        iy = gy.astype(np.intp)
-        fx = gx - ix
-        fy = gy - iy
-        k = iy * (n + 1) + ix
-        out = []
-        for lut in (self.lut_u, self.lut_v):
-            a, b = lut.take(k), lut.take(k + 1)
-            c, d = lut.take(k + (n + 1)), lut.take(k + (n + 2))
-            top = a + fx * (b - a)
-            val = top + fy * (c + fx * (d - c) - top)
-            val[~inside] = np.nan
-            out.append(val)
-        return out[0], out[1]
 
 
 @functools.lru_cache(maxsize=8)
@@ -274,115 +248,3 @@ def _mesh(scene: ColonScene, s_rows: np.ndarray, probe_s: np.ndarray, col_densit
     is_cap = np.zeros(len(tris), dtype=bool)
     is_cap[n_wall:] = True
     return np.concatenate(verts), np.concatenate(grads), np.concatenate(svals), tris, is_cap
-
-
-# ---------------------------------------------------------------- rasterisation
-def _raster(u, v, dist, tris, width: int, height: int, front=None, query=None):
-    """Nearest triangle at each pixel centre of a (height, width) grid.
-
-    Args:
-        u, v: (n,) vertex positions, pixels (NaN: unusable vertex, its triangles are skipped).
-        dist: (n,) vertex distances from the projection centre, mm (the depth test's key).
-        tris: (m, 3) vertex indices.
-        front: (n,) bool, the wall faces the projection centre at the vertex; triangles with
-            no such vertex are skipped (seen from inside the lumen the first wall a ray meets
-            always faces it). None: keep all.
-        query: optional (qx, qy), (k,) positions, pixels: return instead, for each, the
-            nearest and the farthest of the distances seen at the four pixel centres around
-            it and their bilinear interpolation, (3, k) (inf where none / outside the grid).
-
-    Returns:
-        (tri, l1, l2, depth, q_depth): per pixel (height * width,) the winning triangle (-1:
-        none), its barycentric weights of vertices 1 and 2 and the interpolated distance
-        there (inf: none), q_depth None; or, with `query`, four Nones and q_depth (3, k).
-    """
-    x0, x1, x2 = u[tris[:, 0]], u[tris[:, 1]], u[tris[:, 2]]
-    y0, y1, y2 = v[tris[:, 0]], v[tris[:, 1]], v[tris[:, 2]]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
-        keep = np.isfinite(area) & (np.abs(area) > 1e-12)
-        lo_y = np.minimum(np.minimum(y0, y1), y2)
-        hi_y = np.maximum(np.maximum(y0, y1), y2)
-        keep &= (np.maximum(np.maximum(x0, x1), x2) >= 0) & (np.minimum(np.minimum(x0, x1), x2) <= width - 1)
-        keep &= (hi_y >= 0) & (lo_y <= height - 1)
-    if front is not None:
-        keep &= front[tris[:, 0]] | front[tris[:, 1]] | front[tris[:, 2]]
-    t_id = np.nonzero(keep)[0]
-    x0, y0, x1, y1, x2, y2 = (a[t_id] for a in (x0, y0, x1, y1, x2, y2))
-    inv = 1.0 / area[t_id]
-    # Barycentric weights and the distance are affine in (x, y): l = A x + B y + C.
-    a1, b1 = (y2 - y0) * inv, -(x2 - x0) * inv
-    c1 = -(a1 * x0 + b1 * y0)
-    a2, b2 = -(y1 - y0) * inv, (x1 - x0) * inv
-    c2 = -(a2 * x0 + b2 * y0)
-    d0 = dist[tris[t_id, 0]]
-    e1, e2 = dist[tris[t_id, 1]] - d0, dist[tris[t_id, 2]] - d0
-    ad, bd, cd = a1 * e1 + a2 * e2, b1 * e1 + b2 * e2, d0 + c1 * e1 + c2 * e2
-    n_out = width * height
-    # Scan rows: each (triangle, row) pair covers the centres between its three edges.
-    cy0 = np.clip(np.ceil(lo_y[t_id]), 0, height - 1).astype(np.int64)
-    cy1 = np.clip(np.floor(hi_y[t_id]), 0, height - 1).astype(np.int64)
-    ny = np.maximum(cy1 - cy0 + 1, 0)
-    rep = np.repeat(np.arange(t_id.size), ny)
-    yy = (cy0[rep] + np.arange(rep.size) - np.repeat(np.cumsum(ny) - ny, ny)).astype(np.float64)
-    lo = np.full(rep.size, -0.5)
-    hi = np.full(rep.size, width - 0.5)
-    for a, b, c in ((a1, b1, c1), (a2, b2, c2), (-a1 - a2, -b1 - b2, 1.0 - c1 - c2)):
-        ar = a[rep]
-        rhs = -(b[rep] * yy + c[rep])  # a x >= rhs on the inside of this edge
-        with np.errstate(divide="ignore", invalid="ignore"):
-            bound = rhs / ar
-        lo = np.where(ar > 0, np.maximum(lo, bound), lo)
-        hi = np.where(ar < 0, np.minimum(hi, bound), hi)
-        lo = np.where((ar == 0) & (rhs > 0), np.inf, lo)
-    # 1e-7 px of slack: a centre on an edge shared by two triangles goes to both.
-    cx0 = np.clip(np.ceil(lo - 1e-7), 0, width).astype(np.int64)
-    cx1 = np.clip(np.floor(hi + 1e-7), -1, width - 1).astype(np.int64)
-    nx = np.maximum(cx1 - cx0 + 1, 0)
-    rep2 = np.repeat(np.arange(rep.size), nx)
-    xs = cx0[rep2] + np.arange(rep2.size) - np.repeat(np.cumsum(nx) - nx, nx)
-    tri = rep[rep2]
-    ys = yy[rep2]
-    depth = ad[tri] * xs + bd[tri] * ys + cd[tri]
-    good = np.isfinite(depth) & (depth > 0)
-    tri, depth = tri[good], depth[good]
-    sample = ys[good].astype(np.int64) * width + xs[good]
-    # One integer key per candidate: the depth in 1e-4 mm above the triangle's index, so a
-    # single minimum per pixel picks the nearest triangle (ties: the lower index).
-    key = (np.rint(np.minimum(depth, 1e6) * 1e4).astype(np.int64) << 27) | tri
-    empty = np.iinfo(np.int64).max
-    best = np.full(n_out, empty, dtype=np.int64)
-    np.minimum.at(best, sample, key)
-    found = np.nonzero(best != empty)[0]
-    k = best[found] & ((1 << 27) - 1)
-    if query is None:
-        win = np.full(n_out, -1, dtype=np.int64)
-        win[found] = t_id[k]
-        px, py = (found % width).astype(np.float64), (found // width).astype(np.float64)
-        out_l1 = np.zeros(n_out)
-        out_l2 = np.zeros(n_out)
-        out_d = np.full(n_out, np.inf)
-        out_l1[found] = a1[k] * px + b1[k] * py + c1[k]
-        out_l2[found] = a2[k] * px + b2[k] * py + c2[k]
-        out_d[found] = ad[k] * px + bd[k] * py + cd[k]
-        return win, out_l1, out_l2, out_d, None
-    else:
-        qx, qy = query
-        with np.errstate(invalid="ignore"):
-            inside = (qx >= 0) & (qx <= width - 1) & (qy >= 0) & (qy <= height - 1)
-        centre_d = np.where(best != empty, (best >> 27) * 1e-4, np.inf)
-        qi = np.nonzero(inside)[0]
-        fx0 = np.minimum(np.floor(qx[qi]), width - 2).astype(np.int64)
-        fy0 = np.minimum(np.floor(qy[qi]), height - 2).astype(np.int64)
-        near4 = np.full(qi.size, np.inf)
-        far4 = np.zeros(qi.size)
-        bil = np.zeros(qi.size)
-        fx, fy = qx[qi] - fx0, qy[qi] - fy0
-        for dx_, dy_ in ((0, 0), (1, 0), (0, 1), (1, 1)):
-            d = centre_d[(fy0 + dy_) * width + fx0 + dx_]
-            near4 = np.minimum(near4, d)
-            far4 = np.maximum(far4, d)
-            bil = bil + (fx if dx_ else 1 - fx) * (fy if dy_ else 1 - fy) * d
-        q_depth = np.full((3, qx.size), np.inf)
-        q_depth[0, qi], q_depth[1, qi], q_depth[2, qi] = near4, far4, bil
-        return None, None, None, None, q_depth

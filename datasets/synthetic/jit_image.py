@@ -1,13 +1,11 @@
-"""Image-space kernels of the compiled renderer (`jit_render.py`), numba: projecting points
-through a lens's lookup table, rasterising the wall's mesh, fold edges and the display
-encoding.
+"""Image-space kernels of the fast renderer (fast.py), numba: projecting points through a
+lens's lookup table, rasterising the wall's mesh, fold edges and the display encoding.
 
-Each is a loop over pixels or triangles that does what its numpy counterpart does, without
-the temporary arrays: `project` is fast_mesh._Lens.project, `raster` fast_mesh._raster (the
-nearest triangle at each pixel centre; a tie in distance goes to the lower triangle index),
-`fold_edges` edges.fold_edge_map (the same labels, tested equal) and `encode` render._encode
-(the gamma power through a table over each octave of the linear value: relative error
-< 1e-6, i.e. < 3e-4 of an 8-bit step).
+Each is a loop over points, triangles or pixels: `project` projects through fast_mesh._Lens's
+table (bilinear, error ~1e-3 px); `raster` finds the nearest triangle at each pixel centre (a
+tie in distance goes to the lower triangle index); `fold_edges` is edges.fold_edge_map (the
+same labels, tested equal) and `encode` render._encode (the gamma power through a table over
+each octave of the linear value: relative error < 1e-6, i.e. < 3e-4 of an 8-bit step).
 """
 
 from __future__ import annotations
@@ -80,7 +78,7 @@ def _span(a, b, c, y, lo, hi):
 
 @nb.njit(**JIT)
 def raster(uv, dist, tris, use, width, height, zbuf, win, bary):
-    """Nearest triangle at every pixel centre of a (height, width) grid (fast_mesh._raster).
+    """Nearest triangle at every pixel centre of a (height, width) grid.
 
     uv (n, 2) vertex pixels (NaN: unusable), dist (n,) their distances (the depth test's key),
     tris (m, 3), use (m,) bool triangles to draw. Fills zbuf (H*W,) with the interpolated

@@ -1,12 +1,12 @@
 """The procedural colon's geometry, texture and image formation as compiled per-point kernels
-(numba), for the compiled renderer (`jit_render.py`).
+(numba), for the fast renderer (fast.py).
 
 Every formula is the one in scene.py (tube coordinates by Newton's method on
 (p - c(s)) . T(s) = 0, the wall radius r(s, phi) with its folds and polyps, f = r - rho),
 texture.py (six value-noise layers) and render.py (`_light`), written for one point at a
 time so that a whole frame's pixels go through one loop without temporary arrays. Two
 differences, both far below the agreement tests' tolerances: the gradient of f uses the
-analytic derivatives of r (fast_mesh._grid's), not the reference's central differences
+analytic derivatives of r, not the reference's central differences
 (they differ by ~1e-7 relative), and a float64 sum is ordered differently here and there.
 
 The scene is packed once (`scene_tables`, cached on the scene object) into:
