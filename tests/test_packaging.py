@@ -54,6 +54,10 @@ def test_wheel_holds_the_packages_under_prism(tmp_path: Path):
     (wheel,) = tmp_path.glob("prism_endo-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     for module in ("prism/pipeline/store.py", "prism/datasets/__init__.py", "prism/train/__init__.py",
-                   "prism/samplers/__init__.py", "prism/manifests/__init__.py"):
+                   "prism/samplers/__init__.py", "prism/manifests/__init__.py", "prism/core/errors.py",
+                   "prism/models/__init__.py", "prism/cli/entry.py", "prism/cli/eval/run.py"):
         assert module in names
+    # The splits the datasets ship (prism.datasets.source.shipped_lines reads them).
+    for data in ("c3vd_split.txt", "hyperkvasir_paper_videos.txt", "hyperkvasir_paper_order.txt"):
+        assert f"prism/datasets/data/{data}" in names
     assert not any(n.startswith(("datasets/", "pipeline/", "tests/")) for n in names)
