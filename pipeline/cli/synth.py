@@ -38,8 +38,11 @@ def synth(
                                      "vary it (0.1-0.7), pause, back up once and turn 5-60 degrees."),
     seed: int = typer.Option(0, "--seed", metavar="S", help="Same seed and options, same files."),
     workers: int = typer.Option(0, "--workers", metavar="N",
-                                help="Processes rendering frames (0: one per CPU core); the files are the same "
-                                     "for any N."),
+                                help="Processes rendering frames; the files are the same for any N. 0: one "
+                                     "process for a job under 25 million frame pixels (frames x W x H, e.g. "
+                                     "240 frames at 360x288; 2.5 million with --renderer reference), where "
+                                     "starting workers (~1.5 s each) costs more than they save, else one per "
+                                     "CPU core."),
     renderer: str = typer.Option(RENDERERS[0], "--renderer", metavar="|".join(RENDERERS),
                                  help="fast: compiled rasterise-and-refine renderer (~10x fewer CPU-seconds a "
                                       "frame; its first use on a machine compiles for ~30 CPU-s); reference: the "
@@ -61,6 +64,11 @@ def synth(
     planned = plan_clips(layout, clips, frames, frame_size, speed, seed, renderer)
     prepare_output(layout, out, planned)
     total = sum(clip.request.n_frames for clip in planned)
+    if workers == 0:
+        from prism.datasets.synthetic.writers.pooled import auto_workers
+
+        pixels = sum(clip.request.n_frames * clip.request.size[0] * clip.request.size[1] for clip in planned)
+        n_workers = auto_workers(pixels, renderer, n_workers)
     with tqdm(total=total, desc=f"synth {spec.name}", unit="frame", leave=False) as bar:
         summary = write_dataset(layout, out, clips, frames, frame_size, speed, seed, progress=bar.update,
                                 workers=n_workers, renderer=renderer)

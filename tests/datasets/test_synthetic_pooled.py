@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from prism.datasets.synthetic.writers import plan_clips, render_clip_frame, write_dataset
-from prism.datasets.synthetic.writers.pooled import AHEAD_PER_WORKER, PooledRenderer
+from prism.datasets.synthetic.writers.pooled import AHEAD_PER_WORKER, POOL_MIN_PIXELS, PooledRenderer, auto_workers
 from prism.pipeline.errors import InputError, PrismError
 
 
@@ -87,3 +87,15 @@ def test_workers_must_be_a_whole_number_of_at_least_one(tmp_path: Path):
     assert not (tmp_path / "x").exists()
     with pytest.raises(ValueError, match="at least 2 workers"):
         PooledRenderer(1)
+
+
+def test_auto_workers_is_one_process_below_the_measured_job_size_and_one_per_core_above():
+    # 240 frames at 360x288 is where the pool broke even on the 2-core VM (pooled.py).
+    assert POOL_MIN_PIXELS["fast"] == 25_000_000
+    assert auto_workers(240 * 360 * 288, "fast", 2) == 1  # 24.9 million
+    assert auto_workers(25_000_000, "fast", 2) == 2
+    assert auto_workers(25_000_000, "fast", 8) == 8
+    assert auto_workers(10**9, "fast", 1) == 1  # one core: never a pool
+    # The reference spends ~10x the CPU a pixel: a tenth of the pixels.
+    assert auto_workers(2_499_999, "reference", 2) == 1
+    assert auto_workers(2_500_000, "reference", 2) == 2

@@ -25,6 +25,23 @@ def invoke(*args: str):
     return runner.invoke(app, ["synth", *args])
 
 
+def test_workers_0_renders_a_small_job_in_this_process(tmp_path, monkeypatch):
+    # The quick demo's jobs are far below POOL_MIN_PIXELS: a pool would only cost its start-up.
+    import prism.datasets.synthetic.writers as writers
+
+    def no_pool(workers):
+        raise AssertionError(f"a pool of {workers} was started")
+
+    monkeypatch.setattr(writers, "PooledRenderer", no_pool)
+    monkeypatch.setattr(os, "cpu_count", lambda: 4)
+    result = invoke("segcol", str(tmp_path / "OUT"), "--clips", "1", "--frames", "2", "--size", "48x40")
+    assert result.exit_code == 0, result.output
+    # The stand-in really is in the way of a pool: an explicit --workers 2 reaches it.
+    result = invoke("segcol", str(tmp_path / "OUT2"), "--clips", "1", "--frames", "2", "--size", "48x40",
+                    "--workers", "2")
+    assert isinstance(result.exception, AssertionError) and "a pool of 2 was started" in str(result.exception)
+
+
 def test_c3vd_depth_of_frame_5_is_the_rendered_depth_in_mm(tmp_path):
     # The acceptance check `prism-data synth c3vd OUT --clips 2 --frames 20`, at a small size
     # (the default 675x540 renders at ~3 s a frame on two cores; the format does not depend on it).

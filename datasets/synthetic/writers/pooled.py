@@ -1,8 +1,9 @@
 """A frame source that renders each clip's frames in worker processes, handed out in order.
 
-The renderer takes about 1.6 s of one core for a 360x288 frame, and the frames of a clip are
-independent (each has its own pose and noise seed, `render_clip_frame`), so N processes render
-about N times as fast. The files written are the same, byte for byte: every frame is the same
+The frames of a clip are independent (each has its own pose and noise seed,
+`render_clip_frame`), so N processes render up to N times as fast; but each spawned worker
+first imports the package and loads the compiled kernels (~1.5 s wall), which a small job
+never wins back: `auto_workers` picks one process for those. The files written are the same, byte for byte: every frame is the same
 call `render_clip` makes, and the writer still receives them one at a time, in order.
 
 Workers are spawned (the parent may hold OpenCV and PyAV state that does not survive a fork),
@@ -27,6 +28,23 @@ from prism.pipeline.worker_pool import pool_processes, prepare_worker
 #: Frames rendered ahead of the writer, per worker: enough to keep every worker busy while the
 #: writer encodes one.
 AHEAD_PER_WORKER = 2
+
+#: Frame pixels (frames x width x height, all clips) from which `--workers 0` starts a pool, per
+#: renderer. Measured with `prism-data synth c3vd --clips 1 --size 360x288` on the 2-core VM
+#: (loaded, load average ~4), wall seconds with 1 process / 2 workers: 24 frames 6.4 / 15.6,
+#: 96 frames 13.5 / 16.4, 240 frames 27.6 / 28.6, 480 frames 60.0 / 54.7: the pool breaks even near
+#: 240 frames at 360x288 (25 million pixels). The reference renderer spends ~10x more CPU a
+#: pixel (bench/RESULTS.md "synth renderers"), so it breaks even on a tenth of the pixels.
+POOL_MIN_PIXELS = {"fast": 25_000_000, "reference": 2_500_000}
+
+
+def auto_workers(pixels: int, renderer: str, cores: int) -> int:
+    """Processes for `--workers 0`: 1 when the job renders fewer than POOL_MIN_PIXELS[renderer]
+    frame pixels (frames x width x height over all clips) or there is one core; else `cores`."""
+    if cores < 2 or pixels < POOL_MIN_PIXELS[renderer]:
+        return 1
+    return int(cores)
+
 
 # In a worker: the last clip's request and its scene and path (clips arrive one after another).
 _known: tuple[ClipRequest, tuple] | None = None
