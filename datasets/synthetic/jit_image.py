@@ -26,13 +26,18 @@ _GAMMA_OCTAVES = 64  # values below 2^-64 encode as 0 (255 * 2^(-64/2.2) < 1e-6)
 def project(lut_u, lut_v, scale, sig_max, x, y, z):
     """u, v (pixels) of the direction (x, y, z) (camera frame, any length) through the lens's
     table over the stereographic chart (fast_mesh._Lens); NaN outside the table."""
-    n = lut_u.shape[0] - 1
     den = math.sqrt(x * x + y * y + z * z) + z
     if not den > 0.0:
         return np.nan, np.nan
     inv = scale / den
-    gx = x * inv + sig_max * scale
-    gy = y * inv + sig_max * scale
+    return chart_to_pixel(lut_u, lut_v, x * inv + sig_max * scale, y * inv + sig_max * scale)
+
+
+@nb.njit(**INLINE)
+def chart_to_pixel(lut_u, lut_v, gx, gy):
+    """u, v (pixels) at the table cell coordinates (gx, gy) of the chart (`project`); NaN
+    outside the table (or for NaN)."""
+    n = lut_u.shape[0] - 1
     if not (gx >= 0.0 and gx < n and gy >= 0.0 and gy < n):
         return np.nan, np.nan
     ix, iy = int(gx), int(gy)
@@ -64,16 +69,23 @@ def project_points(lut_u, lut_v, scale, sig_max, pts, centre, rot, shift, zoom, 
 
 
 @nb.njit(**INLINE)
-def _span(a, b, c, y, lo, hi):
-    """Narrow [lo, hi] to the x where a x + b y + c >= 0 on row y (an edge's inside)."""
+def _span(a, inv_a, b, c, y, lo, hi):
+    """Narrow [lo, hi] to the x where a x + b y + c >= 0 on row y (an edge's inside); inv_a is
+    1 / a (computed once a triangle: a division on every row cost more than the row's pixels)."""
     rhs = -(b * y + c)
     if a > 0.0:
-        lo = max(lo, rhs / a)
+        lo = max(lo, rhs * inv_a)
     elif a < 0.0:
-        hi = min(hi, rhs / a)
+        hi = min(hi, rhs * inv_a)
     elif rhs > 0.0:
         lo = np.inf
     return lo, hi
+
+
+@nb.njit(**INLINE)
+def _inverse(a):
+    """1 / a, 0 for a == 0 (`_span` then never uses it)."""
+    return 1.0 / a if a != 0.0 else 0.0
 
 
 @nb.njit(**JIT)
@@ -110,10 +122,12 @@ def raster(uv, dist, tris, use, width, height, zbuf, win, bary):
         d0 = dist[i0]
         e1, e2 = dist[i1] - d0, dist[i2] - d0
         ad, bd, cd = a1 * e1 + a2 * e2, b1 * e1 + b2 * e2, d0 + c1 * e1 + c2 * e2
+        a0 = -a1 - a2
+        r0, r1, r2 = _inverse(a0), _inverse(a1), _inverse(a2)
         for py in range(int(lo_y), int(hi_y) + 1):
-            lo, hi = _span(a1, b1, c1, py, -0.5, width - 0.5)
-            lo, hi = _span(a2, b2, c2, py, lo, hi)
-            lo, hi = _span(-a1 - a2, -b1 - b2, 1.0 - c1 - c2, py, lo, hi)
+            lo, hi = _span(a1, r1, b1, c1, py, -0.5, width - 0.5)
+            lo, hi = _span(a2, r2, b2, c2, py, lo, hi)
+            lo, hi = _span(a0, r0, -b1 - b2, 1.0 - c1 - c2, py, lo, hi)
             if not lo <= hi + 2e-7:
                 continue
             row = py * width

@@ -27,7 +27,7 @@ import math
 import numba as nb
 import numpy as np
 
-from prism.datasets.synthetic.jit_image import around, project
+from prism.datasets.synthetic.jit_image import around, chart_to_pixel
 from prism.datasets.synthetic.jit_scene import (
     INLINE,
     JIT,
@@ -174,6 +174,16 @@ def shade_pixels(tabs, tex, rot, rays, pix, status, t, s, state, light, out32, o
                   st[k, 3], st[k, 4], st[k, 5], pix[k], lt, o32, o64, v32, lin, fid)
 
 
+@nb.njit(**INLINE)
+def _from_centre(origin, centre, rot, rays, t, i):
+    """The hit origin + t[i] rot rays[i] as seen from `centre`: its offset from it (3 floats, mm)."""
+    ax, ay, az = rays[i, 0], rays[i, 1], rays[i, 2]
+    ti = t[i]
+    return (origin[0] - centre[0] + ti * (rot[0, 0] * ax + rot[0, 1] * ay + rot[0, 2] * az),
+            origin[1] - centre[1] + ti * (rot[1, 0] * ax + rot[1, 1] * ay + rot[1, 2] * az),
+            origin[2] - centre[2] + ti * (rot[2, 0] * ax + rot[2, 1] * ay + rot[2, 2] * az))
+
+
 @nb.njit(**JIT)
 def occluded(tabs, lut_u, lut_v, scale, sig_max, zbuf, grid_w, grid_h, shift, zoom, centre, origin, rot,
              rays, t, s, idx, hidden):
@@ -190,29 +200,45 @@ def occluded(tabs, lut_u, lut_v, scale, sig_max, zbuf, grid_w, grid_h, shift, zo
     """
     cl, folds, fold_next, polyps, polyp_near, geo = unmanaged_scene(tabs)
     lu, lv, zb, r = unmanaged(lut_u), unmanaged(lut_v), unmanaged(zbuf), unmanaged(rot)
+    o, c, rv, tv = unmanaged(origin), unmanaged(centre), unmanaged(rays), unmanaged(t)
     n_steps = int(math.ceil((OCC_BEFORE_MM + OCC_AFTER_MM) / OCC_STEP_MM)) + 1
     cx, cy, cz = centre[0], centre[1], centre[2]
-    p = np.empty(3)
-    for k in range(idx.shape[0]):
-        i = idx[k]
-        hidden[k] = False
-        for j in range(3):
-            p[j] = origin[j] + t[i] * (r[j, 0] * rays[i, 0] + r[j, 1] * rays[i, 1] + r[j, 2] * rays[i, 2])
-        wx, wy, wz = p[0] - cx, p[1] - cy, p[2] - cz
-        dist = math.sqrt(wx * wx + wy * wy + wz * wz)
-        reach = dist - max(0.3, 0.01 * dist)
-        if not reach > 0.0:
-            continue
+    m = idx.shape[0]
+    # Three passes (loop fission): the points in the next camera's frame and their chart
+    # coordinates, a loop without branches that the compiler turns into SIMD code; the
+    # table lookups that pick the few points worth a walk; the walks. (One fused loop was a
+    # long serial chain a point: 5.1 ms a 360x288 frame against 4.0 ms.)
+    gx, gy, dist = np.empty(m), np.empty(m), np.empty(m)
+    half = sig_max * scale
+    for k in range(m):
+        wx, wy, wz = _from_centre(o, c, r, rv, tv, idx[k])
+        d = math.sqrt(wx * wx + wy * wy + wz * wz)
         x = wx * r[0, 0] + wy * r[1, 0] + wz * r[2, 0]
         y = wx * r[0, 1] + wy * r[1, 1] + wz * r[2, 1]
         z = wx * r[0, 2] + wy * r[1, 2] + wz * r[2, 2]
-        u, v = project(lu, lv, scale, sig_max, x, y, z)
+        inv = scale / (d + z)  # the chart (project): |(x, y, z)| = d; den <= 0 gives inf or NaN
+        gx[k], gy[k], dist[k] = x * inv + half, y * inv + half, d
+    walk, walk_near = np.empty(m, dtype=np.int64), np.empty(m)
+    n_walk = 0
+    for k in range(m):
+        hidden[k] = False
+        d = dist[k]
+        reach = d - max(0.3, 0.01 * d)
+        if not reach > 0.0:
+            continue
+        u, v = chart_to_pixel(lu, lv, gx[k], gy[k])
         near, far, mid = around(zb, grid_w, grid_h, (u + 0.5) * zoom - 0.5 + shift[0],
                                 (v + 0.5) * zoom - 0.5 + shift[1])
-        jump = far - near > max(1.0, 0.05 * dist)  # False where no wall is seen at all (inf - inf)
-        if not (mid < reach or (jump and near < reach)):
-            continue
-        dx, dy, dz = wx / dist, wy / dist, wz / dist
+        jump = far - near > max(1.0, 0.05 * d)  # False where no wall is seen at all (inf - inf)
+        if mid < reach or (jump and near < reach):
+            walk[n_walk], walk_near[n_walk] = k, near
+            n_walk += 1
+    for w in range(n_walk):
+        k, near = walk[w], walk_near[w]
+        i, d = idx[k], dist[k]
+        reach = d - max(0.3, 0.01 * d)
+        wx, wy, wz = _from_centre(o, c, r, rv, tv, i)
+        dx, dy, dz = wx / d, wy / d, wz / d
         start = max(near - OCC_BEFORE_MM, 0.0)
         stop = min(near + OCC_AFTER_MM, reach)
         sk = s[i]  # the window ends within a few mm of the point: a close start

@@ -31,7 +31,12 @@ from numba.extending import intrinsic
 
 from prism.datasets.synthetic.scene import ColonScene
 
-JIT = dict(cache=True, nogil=True, error_model="numpy")
+# fastmath without "nnan" and "ninf": the kernels test for NaN and infinity (math.isfinite,
+# `not x < y` on purpose), which those flags would let LLVM fold away. The rest (fused
+# multiply-add, reciprocals, reassociation) took the kernels of a 360x288 frame from 32.0 to
+# 26.6 ms (encode 3.8 -> 1.8, the shading 7.4 -> 6.4; bench/RESULTS.md "synth renderers").
+PRECISE = dict(cache=True, nogil=True, error_model="numpy")
+JIT = dict(PRECISE, fastmath={"nsz", "arcp", "contract", "afn", "reassoc"})
 # Helpers called per point are inlined by numba (LLVM leaves them as calls that pass every
 # array as a 7-word struct through memory: measured, more than the arithmetic).
 INLINE = dict(JIT, inline="always")
@@ -320,7 +325,7 @@ def albedo_wet(large, mid, fine, big, small, wet, cells, col, par, s, phi):
 
 
 # ---------------------------------------------------------------- the wall's parametric grid
-@nb.njit(**JIT)
+@nb.njit(**PRECISE)  # with fastmath a vertex's gradient moved 1.3e-3 from f's (tested within 1e-3)
 def wall_grid(tabs, s_rows, phi, pts, grads):
     """Wall points P(s, phi) = c(s) + r(s, phi) (cos phi N + sin phi B) of the grid of arc
     lengths s_rows (K,) (within [0, s_max]) and angles phi (J,) into pts (K, J, 3), mm, and
