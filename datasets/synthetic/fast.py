@@ -87,17 +87,20 @@ def _lens_tables(lens) -> tuple:
     return cached
 
 
-def _draw(lut, verts, grads, tris, use_tri, centre, rot, width, height, shift=(0.0, 0.0), zoom=1.0):
+def _draw(lut, verts, grads, tris, use_tri, centre, rot, width, height, shift=(0.0, 0.0), zoom=1.0,
+          depth_only=False):
     """Rasterise the triangles `use_tri` of the mesh seen from `centre` on a (height, width)
-    grid of the image's pixels x zoom + shift: (zbuf, win, bary)."""
+    grid of the image's pixels x zoom + shift: (zbuf, win, bary) (win and bary empty when
+    `depth_only`)."""
     uv = np.empty((len(verts), 2))
     dist = np.empty(len(verts))
     project_points(*lut, verts, centre, rot, np.asarray(shift, dtype=np.float64), float(zoom), uv, dist)
     front = np.einsum("ij,ij->i", grads, verts - centre) < 0
     use = use_tri & (front[tris[:, 0]] | front[tris[:, 1]] | front[tris[:, 2]])
     zbuf = np.full(width * height, np.inf)
-    win = np.full(width * height, -1, dtype=np.int64)
-    bary = np.zeros((width * height, 2))
+    n = 0 if depth_only else width * height
+    win = np.full(n, -1, dtype=np.int64)
+    bary = np.zeros((n, 2))
     raster(uv, dist, tris, use, width, height, zbuf, win, bary)
     return zbuf, win, bary
 
@@ -178,7 +181,8 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
         gw0, gh0 = int(np.ceil(width * zoom)), int(np.ceil(height * zoom))
         mx, my = gw0 // 4, gh0 // 4
         gw, gh = gw0 + 2 * mx, gh0 + 2 * my
-        zb2, _, _ = _draw(lut, verts, grads, tris, ~is_cap, also, rot, gw, gh, shift=(mx, my), zoom=zoom)
+        zb2, _, _ = _draw(lut, verts, grads, tris, ~is_cap, also, rot, gw, gh, shift=(mx, my), zoom=zoom,
+                            depth_only=True)
         hidden = np.zeros(hp.size, dtype=np.bool_)
         occluded(tabs, *lut, zb2, gw, gh, np.array([mx, my], dtype=np.float64), zoom, np.ascontiguousarray(also),
                  origin, rot, rays, t_hit, s_hit, hp, hidden)

@@ -95,10 +95,12 @@ def raster(uv, dist, tris, use, width, height, zbuf, win, bary):
     uv (n, 2) vertex pixels (NaN: unusable), dist (n,) their distances (the depth test's key),
     tris (m, 3), use (m,) bool triangles to draw. Fills zbuf (H*W,) with the interpolated
     distance (inf: none), win (H*W,) with the winner (-1: none) and bary (H*W, 2) with its
-    barycentric weights of vertices 1 and 2. Each triangle is scanned row by row over the
+    barycentric weights of vertices 1 and 2; win and bary empty (size 0): the distances only
+    (the occlusion raster: its 2.25x larger grid's winners were 5 MB written for nothing). Each triangle is scanned row by row over the
     pixel centres between its edges (1e-7 px of slack: a centre on an edge shared by two
     triangles goes to both; the nearer, or the lower index, wins).
     """
+    winners = win.size > 0
     for k in range(tris.shape[0]):
         if not use[k]:
             continue
@@ -136,6 +138,8 @@ def raster(uv, dist, tris, use, width, height, zbuf, win, bary):
                 q = row + px
                 if d > 0.0 and d < zbuf[q]:
                     zbuf[q] = d
+                    if not winners:
+                        continue
                     win[q] = k
                     bary[q, 0] = a1 * px + b1 * py + c1
                     bary[q, 1] = a2 * px + b2 * py + c2

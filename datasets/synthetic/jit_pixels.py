@@ -250,3 +250,5 @@ def occluded(tabs, lut_u, lut_v, scale, sig_max, zbuf, grid_w, grid_h, shift, zo
             if e[0] <= 0.0:
                 hidden[k] = True
                 break
+            if tj >= stop:  # the window ends at the point's reach: the samples left repeat this one
+                break
