@@ -47,6 +47,8 @@ march steps past.
 from __future__ import annotations
 
 import logging
+import math
+import threading
 import time
 
 import numpy as np
@@ -87,20 +89,41 @@ def _lens_tables(lens) -> tuple:
     return cached
 
 
+_SCRATCH = threading.local()
+
+
+def _scratch(name: str, shape: tuple, dtype=np.float64, fill=None) -> np.ndarray:
+    """A C-contiguous array of `shape` kept between frames (per thread; filled with `fill`,
+    else its contents are undefined), for the arrays a frame uses and drops. Fresh arrays of
+    this size are new pages each frame, and the kernel first writing them pays the page
+    faults: 46-56 ms a 360x288 frame against 42 with glibc told to keep freed memory (measured
+    on the 2-core VM). What a frame returns is never one of these."""
+    held = _SCRATCH.__dict__.get(name)
+    size = math.prod(shape)
+    if held is None or held.dtype != dtype or held.size < size:
+        held = np.empty(size, dtype=dtype)
+        _SCRATCH.__dict__[name] = held
+    out = held[:size].reshape(shape)
+    if fill is not None:
+        out.fill(fill)
+    return out
+
+
 def _draw(lut, verts, grads, tris, use_tri, centre, rot, width, height, shift=(0.0, 0.0), zoom=1.0,
           depth_only=False):
     """Rasterise the triangles `use_tri` of the mesh seen from `centre` on a (height, width)
     grid of the image's pixels x zoom + shift: (zbuf, win, bary) (win and bary empty when
-    `depth_only`)."""
-    uv = np.empty((len(verts), 2))
-    dist = np.empty(len(verts))
+    `depth_only`), scratch arrays (`_scratch`) valid until the next frame's."""
+    uv = _scratch("uv", (len(verts), 2))
+    dist = _scratch("dist", (len(verts),))
     project_points(*lut, verts, centre, rot, np.asarray(shift, dtype=np.float64), float(zoom), uv, dist)
     front = np.einsum("ij,ij->i", grads, verts - centre) < 0
     use = use_tri & (front[tris[:, 0]] | front[tris[:, 1]] | front[tris[:, 2]])
-    zbuf = np.full(width * height, np.inf)
+    pass_ = "occlusion" if depth_only else "frame"
+    zbuf = _scratch("zbuf " + pass_, (width * height,), fill=np.inf)
     n = 0 if depth_only else width * height
-    win = np.full(n, -1, dtype=np.int64)
-    bary = np.zeros((n, 2))
+    win = _scratch("win", (n,), np.int64, fill=-1)
+    bary = _scratch("bary", (n, 2), fill=0.0)
     raster(uv, dist, tris, use, width, height, zbuf, win, bary)
     return zbuf, win, bary
 
@@ -138,15 +161,15 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
     pix = lens.pix
     n_pix = width * height
     out32 = np.zeros((3, n_pix), dtype=np.float32)  # z-depth, shading, specular
-    out64 = np.zeros((4, n_pix))  # t, fold x, fold height, fold lift
+    out64 = _scratch("out64", (4, n_pix), fill=0.0)  # t, fold x, fold height, fold lift
     vec32 = np.zeros((2, n_pix, 3), dtype=np.float32)  # albedo, camera-frame normal
-    linear = np.zeros((n_pix, 3))
-    fold_id = np.zeros(n_pix, dtype=np.int64)
+    linear = _scratch("linear", (n_pix, 3), fill=0.0)
+    fold_id = _scratch("fold_id", (n_pix,), np.int64, fill=0)
     images = (out32, out64, vec32, linear, fold_id)
     light = np.array([options.light_mm, *options.light_rgb, options.specular, options.shininess], dtype=np.float64)
-    t_hit, s_hit = np.zeros(pix.size), np.zeros(pix.size)
-    state = np.zeros((pix.size, 6))
-    status = np.zeros(pix.size, dtype=np.int8)
+    t_hit, s_hit = _scratch("t_hit", (pix.size,), fill=0.0), _scratch("s_hit", (pix.size,), fill=0.0)
+    state = _scratch("state", (pix.size, 6), fill=0.0)
+    status = _scratch("status", (pix.size,), np.int8, fill=0)
     trace_pixels(tabs, origin, rot, rays, pix, zbuf, win, bary, tris, svals, is_cap, float(options.max_depth_mm),
                  t_hit, s_hit, state, status)
     # Rays Newton's method could not settle (they graze the wall near the seed), pixels with
@@ -188,7 +211,9 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
                  origin, rot, rays, t_hit, s_hit, hp, hidden)
         occlusion[pix[hp[hidden]]] = 255
     rgb = np.zeros((height, width, 3), dtype=np.uint8)
-    noise = np.random.default_rng(seed).standard_normal((height, width, 3)) if options.noise else np.zeros((0, 0, 0))
+    noise = np.zeros((0, 0, 0))
+    if options.noise:  # the same draws as default_rng(seed).standard_normal((height, width, 3))
+        noise = np.random.default_rng(seed).standard_normal(out=_scratch("noise", (height, width, 3)))
     encode(linear.reshape(height, width, 3), ok, float(options.vignetting), float(options.exposure),
            gamma_table(options.gamma), noise, float(options.read_noise),
            float(options.shot_noise), rgb)
