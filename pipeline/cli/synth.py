@@ -44,8 +44,8 @@ def synth(
                                      "starting workers (~1.5 s each) costs more than they save, else one per "
                                      "CPU core."),
     renderer: str = typer.Option(RENDERERS[0], "--renderer", metavar="|".join(RENDERERS),
-                                 help="fast: compiled rasterise-and-refine renderer (~10x fewer CPU-seconds a "
-                                      "frame; its first use on a machine compiles for ~30 CPU-s); reference: the "
+                                 help="fast: compiled rasterise-and-refine renderer (~12x fewer CPU-seconds a "
+                                      "frame; its first use on a machine compiles for ~25 CPU-s); reference: the "
                                       "numpy ray marcher it is tested against. They agree to the tests' "
                                       "tolerances, not byte for byte."),
 ) -> None:
