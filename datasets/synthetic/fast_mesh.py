@@ -81,6 +81,14 @@ def _in_frame(a: np.ndarray, rot: np.ndarray) -> np.ndarray:
     return a[..., 0:1] * rot[0] + a[..., 1:2] * rot[1] + a[..., 2:3] * rot[2]
 
 
+def _norm(a: np.ndarray) -> np.ndarray:
+    """|a| over the last axis (np.linalg.norm's, to rounding) in 0.07 ms instead of 0.18 for
+    the (~200, 65, 3) probe of a frame (norm squares into a temporary first). This einsum runs
+    on the calling thread (checked: CPU/wall 1.0 with 4 OpenBLAS threads); `a @ rot` as an
+    einsum does not (1.9), hence `_in_frame`."""
+    return np.sqrt(np.einsum("...i,...i->...", a, a))
+
+
 # ---------------------------------------------------------------- the parametric mesh
 def _grid(scene: ColonScene, s_rows: np.ndarray, phi: np.ndarray, gradient: bool = True):
     """Wall points of the (K rows, J columns) grid of arc lengths s_rows (K,) and angles phi (J,).
@@ -132,11 +140,11 @@ def _plan(scene: ColonScene, lens: _Lens, origin, rot, s_cam: float, also=None):
     n_probe = _PROBE_COLS
     pts, _, _ = _grid(scene, probe_s, np.linspace(0.0, 2 * math.pi, n_probe + 1), gradient=False)
     cam = _in_frame(pts - origin, rot)  # world -> camera: R^T (p - o)
-    dist = np.linalg.norm(cam, axis=-1)
+    dist = _norm(cam)
     dirs = cam / dist[..., None]
     # How far the direction to the wall turns between neighbouring probes (rad).
-    turn_s = np.linalg.norm(dirs[1:] - dirs[:-1], axis=-1)  # (P - 1, 65)
-    turn_p = np.linalg.norm(dirs[:, 1:] - dirs[:, :-1], axis=-1)  # (P, 64)
+    turn_s = _norm(dirs[1:] - dirs[:-1])  # (P - 1, 65)
+    turn_p = _norm(dirs[:, 1:] - dirs[:, :-1])  # (P, 64)
     # A probe counts as seen within a margin of the field's edge as large as those turns, so
     # that nothing seen lies between unseen probes.
     ts = np.maximum(np.concatenate([turn_s, turn_s[-1:]]), np.concatenate([turn_s[:1], turn_s]))
@@ -144,7 +152,7 @@ def _plan(scene: ColonScene, lens: _Lens, origin, rot, s_cam: float, also=None):
     seen = np.arccos(np.clip(dirs[..., 2], -1.0, 1.0)) <= lens.theta + ts + tp + 0.02
     if also is not None:
         other = _in_frame(pts - also, rot)
-        other /= np.linalg.norm(other, axis=-1, keepdims=True)
+        other /= _norm(other)[..., None]
         seen_other = np.arccos(np.clip(other[..., 2], -1.0, 1.0)) <= lens.theta + ts + tp + 0.1
     else:
         seen_other = np.zeros_like(seen)
