@@ -39,8 +39,9 @@ def synth(
     seed: int = typer.Option(0, "--seed", metavar="S", help="Same seed and options, same files."),
     workers: int = typer.Option(0, "--workers", metavar="N",
                                 help="Processes rendering frames; the files are the same for any N. 0: one "
-                                     "process for a job under 25 million frame pixels (frames x W x H, e.g. "
-                                     "240 frames at 360x288; 2.5 million with --renderer reference), where "
+                                     "process for a job under 25 million frame pixels (frames x W x H; 240 "
+                                     "frames at 360x288 are 24.9 million; 2.5 million with --renderer "
+                                     "reference), where "
                                      "starting workers (~1.5 s each) costs more than they save, else one per "
                                      "CPU core."),
     renderer: str = typer.Option(RENDERERS[0], "--renderer", metavar="|".join(RENDERERS),
