@@ -5,7 +5,7 @@
     frame = render_frame(scene, camera, path.poses[i], seed=frame_seed(seed, i))
     for frame in render_sequence(scene, camera, path, seed=seed): ...
 
-`camera` is any prism.pipeline.cameras model. See render.py for the image formation and the
+`camera` is any prism.core.cameras model. See render.py for the image formation and the
 ground truth each RenderedFrame carries.
 """
 

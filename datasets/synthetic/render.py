@@ -154,7 +154,7 @@ def render_frame(scene: ColonScene, camera, pose_c2w, *, seed: int, field: str =
 
     Args:
         scene: the colon.
-        camera: any prism.pipeline.cameras model (rays from camera.unproject).
+        camera: any prism.core.cameras model (rays from camera.unproject).
         pose_c2w: (4, 4) camera-to-world, mm; the camera centre must be inside the lumen.
         seed: seed of the sensor noise (the only random part of a render).
         field: the scope's field of view, "circle", "octagon" or "none" (see fields.py).

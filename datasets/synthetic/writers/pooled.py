@@ -7,7 +7,7 @@ never wins back: `auto_workers` picks one process for those. The files written a
 call `render_clip` makes, and the writer still receives them one at a time, in order.
 
 Workers are spawned (the parent may hold OpenCV and PyAV state that does not survive a fork),
-ignore Ctrl-C and die with the parent (`prism.pipeline.worker_pool.prepare_worker`). At most
+ignore Ctrl-C and die with the parent (`prism.core.worker_pool.prepare_worker`). At most
 `2 x workers` frames are rendered ahead of the writer, so memory stays flat in the clip length.
 When the writer stops early (an error, Ctrl-C), the frames not started are dropped and the
 workers are killed: a frame half rendered is worth nothing.

@@ -1,4 +1,4 @@
-"""The synthetic layouts' video files: `prism.pipeline.video_writer` with one fixed encoder.
+"""The synthetic layouts' video files: `prism.core.video_writer` with one fixed encoder.
 
 Codec: MPEG-4 Part 2 (FFmpeg's `mpeg4`, the codec family of DivX/Xvid AVIs), 4:2:0, with
 the quantiser held at its finest step (`qmin` = `qmax` = 1; the default rate control goes
