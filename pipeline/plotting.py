@@ -150,7 +150,7 @@ def colour_bar_figure(
     if vertical:
         axes = fig.add_axes((0.08, 0.14, 0.14, 0.72))
     else:  # room for "near" and "far" beside the bar, ticks and label under it
-        margin = min(40.0, 0.2 * width_px) / width_px
+        margin = min(50.0, 0.2 * width_px) / width_px  # "near" at 10 pt is ~30 px wide
         axes = fig.add_axes((margin, 1.0 - 22.0 / height_px, 1.0 - 2 * margin, 12.0 / height_px))
     mappable = ScalarMappable(Normalize(*limits), matplotlib.colormaps[DEPTH_CMAP])
     axes.set_label("<colorbar>")  # the name matplotlib gives the colour bars it places itself
