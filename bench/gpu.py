@@ -17,7 +17,7 @@ the files under it), else bench/gpu-results.json. Sections (defaults: batch 12 a
   (`run.compile: true`). samples/s over --steps timed steps after --warmup untimed ones
   (compilation happens in those); peak memory is `torch.cuda.max_memory_allocated` over the
   timed steps (on the CPU, the process's peak RSS so far).
-* loader: the trainer's own DataLoader (`Trainer._loader`: ManifestDataset, collate, pinned
+* loader: the trainer's own DataLoader (`loaders.stage_loader`: ManifestDataset, collate, pinned
   memory, spawned workers, one core left to the main process by default) over a store and
   triplet manifest written here (`train_step.make_frames`: Hyper-Kvasir-like frames with Canny
   edges and blurred luminance, stored at the network's size) delivering preset dlpe's inputs
@@ -191,6 +191,7 @@ def child_loader(spec: dict[str, Any], emit: Callable[[dict], None]) -> None:
 
     from train_step import _loader_seconds, make_frames
 
+    from prism.train.loaders import stage_dataset, stage_loader
     from prism.train.loop import Trainer, build_task
     from prism.train.presets import preset_config
 
@@ -212,8 +213,9 @@ def child_loader(spec: dict[str, Any], emit: Callable[[dict], None]) -> None:
     common = {"preset": spec["preset"], "workers": spec["workers"]}
     try:
         trainer = Trainer(config, manifest)
-        dataset = trainer._dataset(manifest, build_task(config, "2"))
-        seconds, count = _loader_seconds(lambda: trainer._loader(dataset, list(range(len(dataset)))))
+        dataset = stage_dataset(manifest, build_task(config, "2"), config)
+        seconds, count = _loader_seconds(
+            lambda: stage_loader(dataset, list(range(len(dataset))), config, trainer.device))
         emit({"case": "loader alone", **common, "samples_per_s": count / seconds, "samples": count,
               "maps": list(dataset.maps)})
     except Exception as exc:

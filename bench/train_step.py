@@ -305,7 +305,7 @@ def _loader_seconds(make_loader: Callable[[], DataLoader], after: Callable[[Any]
 def bench_loaders(args, work: Path) -> list[dict[str, Any]]:
     from prism.train.augment import colour_jitter
     from prism.train.data import ManifestDataset, collate
-    from prism.train.loop import _worker_init
+    from prism.train.loaders import worker_init
 
     # Samples beyond the first batch are timed: one batch more than asked for.
     n_frames = args.loader_samples + args.batch + 2
@@ -327,7 +327,7 @@ def bench_loaders(args, work: Path) -> list[dict[str, Any]]:
     def loader(dataset, workers: int, ours: bool) -> Callable[[], DataLoader]:
         return lambda: DataLoader(dataset, batch_size=args.batch, shuffle=False, num_workers=workers,
                                   collate_fn=collate if ours else None, drop_last=True,
-                                  worker_init_fn=_worker_init if workers else None,
+                                  worker_init_fn=worker_init if workers else None,
                                   multiprocessing_context="spawn" if workers else None)
 
     rows = []

@@ -16,7 +16,7 @@ from prism.core.errors import InputError
 from prism.pipeline.store import StoreError
 from prism.train.data import ManifestDataset, _map_as_uint8, collate
 from prism.train.geometry import scale_intrinsics
-from prism.train.loop import _worker_init
+from prism.train.loaders import worker_init
 from tests.train.fixtures import make_manifest, make_store
 
 
@@ -28,7 +28,7 @@ def manifest(tmp_path: Path):
 
 def _batches(dataset, workers: int) -> list:
     loader = DataLoader(dataset, batch_size=3, sampler=[5, 0, 7, 2, 6, 1, 3], num_workers=workers,
-                        collate_fn=collate, worker_init_fn=_worker_init if workers else None,
+                        collate_fn=collate, worker_init_fn=worker_init if workers else None,
                         multiprocessing_context="spawn" if workers else None)
     return list(loader)
 
