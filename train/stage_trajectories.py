@@ -43,8 +43,8 @@ def most_curved_clip(run: Path) -> str:
     if not clips:
         raise InputError(Path(run) / "trajectories", "holds no *_gt.tum; expected a prism-eval run of a test set "
                                                      "with poses")
-    turns = [(trajectory_stats(_tum(run, c, "gt").poses).heading_deg, c) for c in clips
-             if len(_tum(run, c, "gt")) >= 2]
+    ground_truths = ((c, _tum(run, c, "gt").poses) for c in clips)  # each file read once
+    turns = [(trajectory_stats(poses).heading_deg, c) for c, poses in ground_truths if len(poses) >= 2]
     return max(turns)[1]
 
 
