@@ -77,18 +77,6 @@ def _camera_s(scene: ColonScene, origin: np.ndarray) -> float:
     return float(scene._newton_s(*o, np.array([start]), 12)[0])
 
 
-def _lens_tables(lens) -> tuple:
-    """The lens's lookup table as two (n + 1, n + 1) arrays, its scale and extent, and the
-    field's rays (m, 3) (camera frame, at lens.pix), cached on the lens."""
-    cached = lens.__dict__.get("_jit")
-    if cached is None:
-        n = int(round(np.sqrt(lens.lut_u.size))) - 1
-        cached = (lens.lut_u.reshape(n + 1, n + 1), lens.lut_v.reshape(n + 1, n + 1),
-                  float(lens.lut_scale), float(lens.sig_max), np.ascontiguousarray(np.stack(lens.ray_cols, axis=-1)))
-        lens._jit = cached
-    return cached
-
-
 _SCRATCH = threading.local()
 
 
@@ -139,7 +127,7 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
     pose = _check_pose(pose_c2w)
     nxt = None if next_pose is None else _check_pose(next_pose)
     lens = _lens(camera, field)
-    *lut, rays = _lens_tables(lens)
+    *lut, rays = lens.kernel_tables
     tabs, tex = scene_tables(scene), texture_tables(scene)
     width, height = lens.width, lens.height
     rot, origin = np.ascontiguousarray(pose[:3, :3]), np.ascontiguousarray(pose[:3, 3])

@@ -35,8 +35,9 @@ class _Lens:
     rays: (H, W, 3) unit rays, camera frame, NaN outside `ok`; ok: (H, W) bool;
     alpha: smallest angle between neighbouring pixel rays, rad (so `_STEP_PX * alpha * d`
     mm at distance d is at most `_STEP_PX` pixels); theta: largest angle of a ray from the
-    optical axis, rad; and a lookup table from the stereographic chart
-    sigma = (x, y) / (|p| + z) to pixels, for projecting many points fast.
+    optical axis, rad; pix: (m,) flat indices of the field's pixels; kernel_tables: a lookup
+    table from the stereographic chart sigma = (x, y) / (|p| + z) to pixels, for projecting
+    many points fast, and the field's rays, as jit_image.project_points / jit_pixels take them.
     """
 
     def __init__(self, camera, field: str):
@@ -58,13 +59,15 @@ class _Lens:
         q = sx * sx + sy * sy
         dirs = np.stack([2 * sx, 2 * sy, 1 - q], axis=-1) / (1 + q)[..., None]
         uv = camera.project(dirs.reshape(-1, 3)).reshape(n + 1, n + 1, 2)
-        self.lut_u = np.ascontiguousarray(uv[..., 0]).ravel()
-        self.lut_v = np.ascontiguousarray(uv[..., 1]).ravel()
-        self.lut_scale = n / (2 * self.sig_max)
+        lut_scale = n / (2 * self.sig_max)
         self.width, self.height = width, height
-        # The field's pixels (flat indices) and their rays as three columns, for every frame.
+        # The field's pixels (flat indices) and their rays, for every frame.
         self.pix = np.nonzero(self.ok.ravel())[0]
-        self.ray_cols = [np.ascontiguousarray(self.rays.reshape(-1, 3)[self.pix, k]) for k in range(3)]
+        pix_rays = np.ascontiguousarray(self.rays.reshape(-1, 3)[self.pix])
+        # What the kernels take: the table as two (n + 1, n + 1) arrays, its scale and extent,
+        # and the field's rays (m, 3) (camera frame, at `pix`).
+        self.kernel_tables = (np.ascontiguousarray(uv[..., 0]), np.ascontiguousarray(uv[..., 1]), float(lut_scale),
+                              float(self.sig_max), pix_rays)
 
 
 @functools.lru_cache(maxsize=8)
