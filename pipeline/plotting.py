@@ -37,7 +37,7 @@ from prism.core.errors import InputError, ShapeError
 __all__ = [
     "BAR_WIDTH", "DEPTH_CMAP", "DPI", "MIN_ROW_PX", "UNKNOWN_RGB", "colour_bar_figure", "colour_bar_image", "colour_depth",
     "depth_label", "depth_limits", "depth_picture", "depth_strip", "depth_strip_figure", "figure", "motion_figure",
-    "plot_motion", "save_png", "to_rgb", "trajectory_figure", "trajectory_image",
+    "plot_motion", "png_path", "save_png", "to_rgb", "trajectory_figure", "trajectory_image",
 ]
 
 #: Depth colour map: reversed magma, perceptually uniform; near = bright, far = dark.
@@ -71,11 +71,18 @@ def to_rgb(fig: Figure) -> np.ndarray:
     return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
 
-def save_png(fig: Figure, path: str | Path) -> Path:
-    """Write the figure as PNG at `path` (its folder created); InputError naming the file otherwise."""
+def png_path(path: str | Path) -> Path:
+    """`path` as a Path, checked to name a PNG (InputError naming it otherwise), so a caller can
+    refuse a wrong name before any work."""
     path = Path(path)
     if path.suffix.lower() != ".png":
         raise InputError(path, "the plot is written as PNG; give a .png file name")
+    return path
+
+
+def save_png(fig: Figure, path: str | Path) -> Path:
+    """Write the figure as PNG at `path` (its folder created); InputError naming the file otherwise."""
+    path = png_path(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(path, format="png", dpi=DPI)
@@ -356,9 +363,7 @@ def plot_motion(
 ) -> Path:
     """`motion_figure` written to the PNG `path` (its folder created); returns the path.
     InputError when the name is not .png, nothing was measured or writing fails."""
-    path = Path(path)
-    if path.suffix.lower() != ".png":
-        raise InputError(path, "the plot is written as PNG; give a .png file name")
+    path = png_path(path)
     if not any(per_k for per_k in summary.values()):
         raise InputError(path, "nothing to plot: no clip has motion statistics")
     return save_png(motion_figure(summary, target, size), path)

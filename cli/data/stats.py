@@ -11,7 +11,7 @@ from tqdm import tqdm
 
 from prism.cli.app import app
 from prism.cli.options import finite
-from prism.core.errors import InputError, plural
+from prism.core.errors import plural
 from prism.core.paths import default_store
 
 if TYPE_CHECKING:  # the samplers and the store (Zarr) load when the command runs, not for --help
@@ -63,11 +63,11 @@ def stats(
     """
     from prism.pipeline.store import Store
     from prism.samplers.motion import MotionOptions, dataset_motion, update_store_motion
-    from prism.pipeline.plotting import plot_motion
+    from prism.pipeline.plotting import plot_motion, png_path
 
     store_path = store or default_store()
-    if plot is not None and plot.suffix.lower() != ".png":
-        raise InputError(plot, "the plot is written as PNG; give a .png file name")
+    if plot is not None:
+        png_path(plot)  # a wrong name is refused before the clips are measured
     datasets = tuple(n.strip() for n in dataset.split(",") if n.strip()) if dataset else ()
     options = MotionOptions(pairs=pairs)
     n_clips = sum(1 for c in Store(store_path).clips() if not datasets or c.dataset in datasets)
