@@ -20,6 +20,7 @@ import numpy as np
 from prism.datasets.synthetic.path_stats import trajectory_stats
 from prism.core.errors import InputError
 from prism.core.image_io import rgb_to_bgr, write_image
+from prism.pipeline import plotting  # at import: eval_report (safe_name, below) loads it anyway
 from prism.train import trajectory_io
 from prism.train import trajectory_metrics as metrics
 from prism.train.eval_report import safe_name
@@ -65,8 +66,6 @@ def aligned_series(runs: Sequence[tuple[str, Path]], clip: str) -> tuple[np.ndar
 
 def write_stage_picture(runs: Sequence[tuple[str, Path]], clip: str, out: Path, fps: float | None = None) -> Path:
     """The estimates of `clip` by each (label, run folder), aligned, against the ground truth, as a PNG."""
-    from prism.pipeline import plotting  # matplotlib only when a picture is made
-
     gt, series = aligned_series(runs, clip)
     heading = trajectory_stats(_tum(runs[0][1], clip, "gt").poses).heading_deg
     title = f"{clip}: {len(gt)} frames, turns {heading:.0f} deg; estimates Sim(3)-aligned"
