@@ -61,7 +61,7 @@ from prism.datasets.synthetic.jit_scene import scene_tables, texture_tables
 from prism.datasets.synthetic.path import CameraPath
 from prism.datasets.synthetic.render import RenderedFrame, RenderOptions, _check_pose, frame_seed
 from prism.datasets.synthetic.scene import ColonScene
-from prism.core.errors import InputError
+from prism.datasets.synthetic.trace import check_inside
 
 logger = logging.getLogger(__name__)
 
@@ -132,9 +132,7 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
     width, height = lens.width, lens.height
     rot, origin = np.ascontiguousarray(pose[:3, :3]), np.ascontiguousarray(pose[:3, 3])
     s_cam = _camera_s(scene, origin)
-    f0 = float(scene.surface_residual(origin[None], s_guess=np.array([s_cam]))[0])
-    if not f0 > 0:
-        raise InputError("pose", f"camera centre {origin.tolist()} is not inside the colon (f = {f0:.3f} mm)")
+    check_inside(scene, origin, s_cam)
 
     also = nxt[:3, 3] if nxt is not None and options.occlusion else None
     verts, grads, svals, tris, is_cap = _mesh(scene, *_plan(scene, lens, origin, rot, s_cam, also))

@@ -82,6 +82,14 @@ def _free_radius(scene: ColonScene, tab: dict, i, rho, f, gamma: float):
     return _SAFETY * np.maximum(ball, local)
 
 
+def check_inside(scene: ColonScene, origin: np.ndarray, s_origin: float) -> None:
+    """Raise InputError (naming the pose) unless the camera centre `origin` (3,), mm, whose arc
+    length is `s_origin` (mm), lies inside the lumen (f > 0): every ray starts there."""
+    f0 = float(scene.surface_residual(origin[None], s_guess=np.array([s_origin]))[0])
+    if not f0 > 0:
+        raise InputError("pose", f"camera centre {origin.tolist()} is not inside the colon (f = {f0:.3f} mm)")
+
+
 def trace_rays(scene: ColonScene, origin, directions, t_max, *, s_origin: float | None = None,
                bundles=()) -> RayHits:
     """Cast rays from one origin and return their first hits on the wall.
@@ -110,9 +118,7 @@ def trace_rays(scene: ColonScene, origin, directions, t_max, *, s_origin: float 
     if s_origin is None:
         s_origin = float(scene.tube_coordinates(o[None])[0][0])
     s0 = float(scene._newton_s(o[:1].copy(), o[1:2].copy(), o[2:3].copy(), np.array([float(s_origin)]), 10)[0])
-    f0 = float(scene.surface_residual(o[None], s_guess=np.array([s0]))[0])
-    if not f0 > 0:
-        raise InputError("pose", f"camera centre {o.tolist()} is not inside the colon (f = {f0:.3f} mm)")
+    check_inside(scene, o, s0)
 
     t_start = np.zeros(m)
     s_start = np.full(m, s0)
