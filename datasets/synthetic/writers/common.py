@@ -86,7 +86,7 @@ class ClipRequest:
     camera: Any
     field: str
     path_style: Any = None
-    renderer: str = "fast"
+    renderer: str = RENDERERS[0]
 
     @property
     def size(self) -> tuple[int, int]:
