@@ -59,7 +59,7 @@ from prism.datasets.synthetic.jit_march import march_tables, settle
 from prism.datasets.synthetic.jit_pixels import occluded, shade_pixels, trace_pixels
 from prism.datasets.synthetic.jit_scene import scene_tables, texture_tables
 from prism.datasets.synthetic.path import CameraPath
-from prism.datasets.synthetic.render import RenderedFrame, RenderOptions, _check_pose, frame_seed
+from prism.datasets.synthetic.render import RenderedFrame, RenderOptions, _check_pose, sequence_of
 from prism.datasets.synthetic.scene import ColonScene
 from prism.datasets.synthetic.trace import check_inside
 
@@ -231,7 +231,4 @@ def warm_up() -> float:
 def render_sequence_fast(scene: ColonScene, camera, path: CameraPath, *, seed: int, field: str = "circle",
                          options: RenderOptions = RenderOptions()):
     """`render.render_sequence` with `render_frame_fast` (frame i seeded with frame_seed(seed, i))."""
-    n = len(path)
-    for i in range(n):
-        yield render_frame_fast(scene, camera, path.poses[i], seed=frame_seed(seed, i), field=field,
-                                options=options, next_pose=path.poses[i + 1] if i + 1 < n else None)
+    yield from sequence_of(render_frame_fast, scene, camera, path, seed=seed, field=field, options=options)

@@ -290,7 +290,14 @@ def render_sequence(scene: ColonScene, camera, path: CameraPath, *, seed: int, f
     Frame i is `render_frame(scene, camera, path.poses[i], seed=frame_seed(seed, i),
     field=field, options=options, next_pose=path.poses[i + 1])` (no next pose for the last).
     """
+    yield from sequence_of(render_frame, scene, camera, path, seed=seed, field=field, options=options)
+
+
+def sequence_of(render_one, scene: ColonScene, camera, path: CameraPath, *, seed: int, field: str,
+                options: RenderOptions) -> Iterator[RenderedFrame]:
+    """`render_sequence` with `render_one` (render_frame's signature) making each frame: frame
+    i seeded with frame_seed(seed, i), with the next pose for occlusion (none for the last)."""
     n = len(path)
     for i in range(n):
-        yield render_frame(scene, camera, path.poses[i], seed=frame_seed(seed, i), field=field,
-                           options=options, next_pose=path.poses[i + 1] if i + 1 < n else None)
+        yield render_one(scene, camera, path.poses[i], seed=frame_seed(seed, i), field=field,
+                         options=options, next_pose=path.poses[i + 1] if i + 1 < n else None)
