@@ -15,7 +15,8 @@ import math
 import numpy as np
 
 from prism.datasets.synthetic.fields import field_mask
-from prism.datasets.synthetic.jit_scene import scene_tables, wall_grid
+from prism.datasets.synthetic.jit_mesh import mesh_bands, probe_view, wall_grid
+from prism.datasets.synthetic.jit_scene import scene_tables
 from prism.datasets.synthetic.render import _camera_rays
 from prism.datasets.synthetic.scene import FOLD_SUPPORT, ColonScene
 
@@ -98,14 +99,15 @@ def _grid(scene: ColonScene, s_rows: np.ndarray, phi: np.ndarray, gradient: bool
 
     Returns (P, grad, s): P (K, J, 3) world points, mm; grad the same shape, the gradient of
     f (points into the lumen; None unless asked); s (K,) the rows' arc lengths (clipped).
-    Computed by jit_scene.wall_grid (r and its analytic derivatives, scene.py's formulas).
+    Computed by jit_mesh.wall_grid (r and its analytic derivatives, scene.py's formulas).
     """
     s = np.ascontiguousarray(np.clip(s_rows, 0.0, scene.s_max), dtype=np.float64)
     phi = np.ascontiguousarray(phi, dtype=np.float64)
-    pts = np.empty((s.size, phi.size, 3))
-    grad = np.empty((s.size, phi.size, 3))
+    pts = np.empty((s.size * phi.size, 3))
+    grad = np.empty((s.size * phi.size if gradient else 0, 3))
     wall_grid(scene_tables(scene), s, phi, pts, grad)
-    return pts, (grad if gradient else None), s
+    shape = (s.size, phi.size, 3)
+    return pts.reshape(shape), (grad.reshape(shape) if gradient else None), s
 
 
 def _fold_curvature(scene: ColonScene, s: np.ndarray) -> np.ndarray:
@@ -142,23 +144,16 @@ def _plan(scene: ColonScene, lens: _Lens, origin, rot, s_cam: float, also=None):
     probe_s = np.linspace(s_lo, s_hi, max(2, int(math.ceil(s_hi - s_lo)) + 1))
     n_probe = _PROBE_COLS
     pts, _, _ = _grid(scene, probe_s, np.linspace(0.0, 2 * math.pi, n_probe + 1), gradient=False)
-    cam = _in_frame(pts - origin, rot)  # world -> camera: R^T (p - o)
-    dist = _norm(cam)
-    dirs = cam / dist[..., None]
-    # How far the direction to the wall turns between neighbouring probes (rad).
-    turn_s = _norm(dirs[1:] - dirs[:-1])  # (P - 1, 65)
-    turn_p = _norm(dirs[:, 1:] - dirs[:, :-1])  # (P, 64)
-    # A probe counts as seen within a margin of the field's edge as large as those turns, so
-    # that nothing seen lies between unseen probes.
-    ts = np.maximum(np.concatenate([turn_s, turn_s[-1:]]), np.concatenate([turn_s[:1], turn_s]))
-    tp = np.maximum(np.concatenate([turn_p, turn_p[:, :1]], axis=1), np.concatenate([turn_p[:, -1:], turn_p], axis=1))
-    seen = np.arccos(np.clip(dirs[..., 2], -1.0, 1.0)) <= lens.theta + ts + tp + 0.02
-    if also is not None:
-        other = _in_frame(pts - also, rot)
-        other /= _norm(other)[..., None]
-        seen_other = np.arccos(np.clip(other[..., 2], -1.0, 1.0)) <= lens.theta + ts + tp + 0.1
-    else:
-        seen_other = np.zeros_like(seen)
+    # jit_mesh.probe_view: the direction from the camera to each probe (camera frame) and how
+    # far it turns to the next probe along s (turn_s) and phi (turn_p); a probe counts as seen
+    # within a margin of the field's edge as large as those turns, so that nothing seen lies
+    # between unseen probes; likewise from `also`, with a wider margin.
+    n_s = len(probe_s)
+    dist, turn_p = np.empty((n_s, n_probe + 1)), np.empty((n_s, n_probe))
+    turn_s = np.empty((n_s - 1, n_probe + 1))
+    seen, seen_other = np.empty((n_s, n_probe + 1), dtype=bool), np.empty((n_s, n_probe + 1), dtype=bool)
+    probe_view(pts, origin, rot, np.empty(0) if also is None else np.ascontiguousarray(also, dtype=np.float64),
+               float(lens.theta), dist, turn_s, turn_p, seen, seen_other)
     seen_p = seen[:, 1:] | seen[:, :-1]  # (P, 64) a column interval is seen at either end
     seen_p = seen_p | np.roll(seen_p, 1, axis=1) | np.roll(seen_p, -1, axis=1)
     seen_p = seen_p | _shift(seen_p, 1) | _shift(seen_p, -1)
@@ -227,9 +222,7 @@ def _mesh(scene: ColonScene, s_rows: np.ndarray, probe_s: np.ndarray, col_densit
     chunk = np.arange(len(s_rows)) // _BAND_ROWS
     starts = np.concatenate([[0], np.nonzero(np.diff(chunk))[0] + 1])
     ends = np.concatenate([starts[1:], [len(s_rows)]])
-    verts, grads, svals, tris = [], [], [], []
-    base = 0
-    last = None
+    bands, phis = [], []
     for a, b in zip(starts, ends):
         a0, b0 = max(a - 1, 0), min(b + 1, len(s_rows))
         lo = max(int(np.searchsorted(probe_s, s_rows[a0])) - 1, 0)
@@ -237,25 +230,30 @@ def _mesh(scene: ColonScene, s_rows: np.ndarray, probe_s: np.ndarray, col_densit
         phi = _columns(col_density[lo:hi].max(axis=0))
         if b0 - a0 < 2 or phi is None:
             continue
-        pts, grad, s = _grid(scene, s_rows[a0:b0], phi)
-        k, m = pts.shape[:2]
-        idx = base + np.arange(k * m).reshape(k, m)
-        q00, q01, q10, q11 = idx[:-1, :-1], idx[:-1, 1:], idx[1:, :-1], idx[1:, 1:]
-        tris.append(np.stack([q00, q10, q01], axis=-1).reshape(-1, 3))
-        tris.append(np.stack([q10, q11, q01], axis=-1).reshape(-1, 3))
-        verts.append(pts.reshape(-1, 3))
-        grads.append(grad.reshape(-1, 3))
-        svals.append(np.repeat(s, m))
-        base += k * m
-        last = (pts[-1], idx[-1], s[-1]) if b0 == len(s_rows) else None
-    if last is not None:
-        ring_pts, ring_idx, s_end = last
-        verts.append(ring_pts.mean(axis=0)[None])
-        grads.append(np.zeros((1, 3)))
-        svals.append(np.array([s_end]))
-        tris.append(np.stack([np.full(len(ring_idx) - 1, base), ring_idx[:-1], ring_idx[1:]], axis=-1))
-    n_wall = sum(len(t) for t in tris) - (len(tris[-1]) if last is not None else 0)
-    tris = np.concatenate(tris)
+        bands.append((a0, b0))
+        phis.append(phi)
+    rows = np.array(bands, dtype=np.int64).reshape(-1, 2)
+    cols = np.array([len(p) for p in phis], dtype=np.int64)
+    n_verts = int(((rows[:, 1] - rows[:, 0]) * cols).sum())
+    n_tris = int((2 * (rows[:, 1] - rows[:, 0] - 1) * (cols - 1)).sum())
+    closed = len(bands) > 0 and bands[-1][1] == len(s_rows)  # the last band reaches the far end
+    n_cap = int(cols[-1]) - 1 if closed else 0
+    verts = np.empty((n_verts + closed, 3))
+    grads = np.empty((n_verts + closed, 3))
+    svals = np.empty(n_verts + closed)
+    tris = np.empty((n_tris + n_cap, 3), dtype=np.int64)
+    s = np.ascontiguousarray(np.clip(s_rows, 0.0, scene.s_max), dtype=np.float64)
+    phi_at = np.concatenate([[0], np.cumsum(cols)]).astype(np.int64)
+    phi_all = np.concatenate(phis) if phis else np.zeros(0)
+    mesh_bands(scene_tables(scene), s, rows, phi_all, phi_at, verts, grads, svals, tris)
+    if closed:
+        # The cap: a fan from the centre of the last row's ring (it has no gradient).
+        m = int(cols[-1])
+        ring = np.arange(n_verts - m, n_verts)
+        verts[n_verts] = verts[ring].mean(axis=0)
+        grads[n_verts] = 0.0
+        svals[n_verts] = s[-1]
+        tris[n_tris:] = np.stack([np.full(m - 1, n_verts), ring[:-1], ring[1:]], axis=-1)
     is_cap = np.zeros(len(tris), dtype=bool)
-    is_cap[n_wall:] = True
-    return np.concatenate(verts), np.concatenate(grads), np.concatenate(svals), tris, is_cap
+    is_cap[n_tris:] = True
+    return verts, grads, svals, tris, is_cap

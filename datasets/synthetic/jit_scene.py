@@ -322,25 +322,3 @@ def albedo_wet(large, mid, fine, big, small, wet, cells, col, par, s, phi):
     vessel = par[1] * max(line_big, 0.6 * line_small)
     return (_albedo_channel(col, 0, pale, deep, mottle, vessel), _albedo_channel(col, 1, pale, deep, mottle, vessel),
             _albedo_channel(col, 2, pale, deep, mottle, vessel), 0.3 + _noise(wet, cells[5], s, phi))
-
-
-# ---------------------------------------------------------------- the wall's parametric grid
-@nb.njit(**PRECISE)  # with fastmath a vertex's gradient moved 1.3e-3 from f's (tested within 1e-3)
-def wall_grid(tabs, s_rows, phi, pts, grads):
-    """Wall points P(s, phi) = c(s) + r(s, phi) (cos phi N + sin phi B) of the grid of arc
-    lengths s_rows (K,) (within [0, s_max]) and angles phi (J,) into pts (K, J, 3), mm, and
-    the gradient of f there into grads (K, J, 3) (fast_mesh._grid)."""
-    cl, folds, fold_next, polyps, polyp_near, geo = unmanaged_scene(tabs)
-    cphi, sphi = np.cos(phi), np.sin(phi)
-    for a in range(s_rows.shape[0]):
-        s = s_rows[a]
-        i, u = index(s, geo)
-        for b in range(phi.shape[0]):
-            c, sn = cphi[b], sphi[b]
-            r, r_s, r_p = radius(cl, folds, fold_next, polyps, polyp_near, geo, s, c, sn, i, u)
-            q = np.empty(3)
-            for k in range(3):
-                q[k] = r * (c * (cl[i, 12 + k] + u * cl[i, 15 + k]) + sn * (cl[i, 18 + k] + u * cl[i, 21 + k]))
-                pts[a, b, k] = cl[i, k] + u * cl[i, 3 + k] + q[k]
-            g = gradient(cl, geo, (0.0, s, r, c, sn, i, u, r_s, r_p, q[0], q[1], q[2]))
-            grads[a, b, 0], grads[a, b, 1], grads[a, b, 2] = g

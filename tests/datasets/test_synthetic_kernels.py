@@ -19,7 +19,6 @@ from prism.datasets.synthetic.jit_scene import (
     texture_tables,
     unmanaged_scene,
     unmanaged_texture,
-    wall_grid,
 )
 from prism.datasets.synthetic.render import _encode
 
@@ -84,22 +83,6 @@ def test_gradient_is_scene_s_central_differences(scene):
     away = off > 2e-3
     assert away.mean() > 0.99
     np.testing.assert_allclose(got[away], ref[away], atol=2e-5 * np.abs(ref).max())
-
-
-def test_wall_grid_lies_on_the_wall_with_the_gradient_there(scene):
-    s_rows = np.linspace(10.0, 300.0, 37)
-    phi = np.linspace(0.0, 2 * np.pi, 50)
-    pts = np.empty((37, 50, 3))
-    grads = np.empty((37, 50, 3))
-    wall_grid(scene_tables(scene), s_rows, phi, pts, grads)
-    flat = pts.reshape(-1, 3)
-    s_guess = np.repeat(s_rows, 50)
-    # The interpolated frame (N, B) is orthogonal to T only to ~1e-5, so a vertex's own closest
-    # centreline point is a hair off its row: it lies within 1e-3 mm of the wall, not exactly.
-    f = scene.surface_residual(flat, s_guess=s_guess)
-    assert np.abs(f).max() < 1e-3
-    got = _evaluate_many(scene_tables(scene), flat, s_guess)[:, 3:]
-    np.testing.assert_allclose(grads.reshape(-1, 3), got, atol=1e-3)
 
 
 def test_albedo_and_wetness_are_the_texture_s(scene):

@@ -1,0 +1,151 @@
+"""The fast renderer's mesh kernels (numba; fast_mesh.py plans and calls them): the wall's
+points on a grid of tube coordinates, the probe's view of them, and the triangles of the
+whole mesh in one pass.
+
+Written as loops because the numpy they replace spent most of its time between operations:
+the probe of a frame (~200 x 65 points) went through ~40 array operations of 10-60 us each,
+and the mesh through ten bands of a dozen small ones (5-7 ms of a 360x288 frame on the 2-core
+Zen 1 VM for what is ~1 ms of arithmetic). Every value is the one the numpy code computed, in
+the same order of operations (no fastmath), so the mesh is the same to the last bit (tested
+in tests/datasets/test_synthetic_mesh.py against the numpy statements it replaces).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from prism.datasets.synthetic.jit_scene import PRECISE, gradient, index, radius, unmanaged_scene
+
+
+@nb.njit(**dict(PRECISE, inline="always"))
+def _wall_row(cl, folds, fold_next, polyps, polyp_near, geo, s, phi, cphi, sphi, pts, grads, at):
+    """Row s of the grid: the wall points of angles phi (J,) (cos and sin given) into rows
+    at .. at + J - 1 of pts (V, 3), mm, and the gradient of f there into grads (V, 3) (or
+    nothing when grads has no rows).
+
+    The frame of the row (c, N, B at s) is read once and q is kept in scalars (a 3-vector
+    allocated per point cost half the time).
+    """
+    i, u = index(s, geo)
+    cx, cy, cz = cl[i, 0] + u * cl[i, 3], cl[i, 1] + u * cl[i, 4], cl[i, 2] + u * cl[i, 5]
+    nx, ny, nz = cl[i, 12] + u * cl[i, 15], cl[i, 13] + u * cl[i, 16], cl[i, 14] + u * cl[i, 17]
+    bx, by, bz = cl[i, 18] + u * cl[i, 21], cl[i, 19] + u * cl[i, 22], cl[i, 20] + u * cl[i, 23]
+    for b in range(phi.shape[0]):
+        c, sn = cphi[b], sphi[b]
+        r, r_s, r_p = radius(cl, folds, fold_next, polyps, polyp_near, geo, s, c, sn, i, u)
+        qx, qy, qz = r * (c * nx + sn * bx), r * (c * ny + sn * by), r * (c * nz + sn * bz)
+        v = at + b
+        pts[v, 0], pts[v, 1], pts[v, 2] = cx + qx, cy + qy, cz + qz
+        if grads.shape[0]:
+            g = gradient(cl, geo, (0.0, s, r, c, sn, i, u, r_s, r_p, qx, qy, qz))
+            grads[v, 0], grads[v, 1], grads[v, 2] = g
+
+
+@nb.njit(**PRECISE)  # with fastmath a vertex's gradient moved 1.3e-3 from f's (tested within 1e-3)
+def wall_grid(tabs, s_rows, phi, pts, grads):
+    """Wall points P(s, phi) = c(s) + r(s, phi) (cos phi N + sin phi B) of the grid of arc
+    lengths s_rows (K,) (within [0, s_max]) and angles phi (J,) into pts (K * J, 3), mm
+    (row-major), and the gradient of f there into grads (K * J, 3) (fast_mesh._grid); grads
+    of shape (0, 3) skips the gradient."""
+    cl, folds, fold_next, polyps, polyp_near, geo = unmanaged_scene(tabs)
+    cphi, sphi = np.cos(phi), np.sin(phi)
+    for a in range(s_rows.shape[0]):
+        _wall_row(cl, folds, fold_next, polyps, polyp_near, geo, s_rows[a], phi, cphi, sphi, pts, grads,
+                  a * phi.shape[0])
+
+
+@nb.njit(**PRECISE)
+def _direction(pts, a, b, origin, rot, out):
+    """out[:] = the unit direction (camera frame) from origin (3,) to pts[a, b]; returns its
+    distance, mm (fast_mesh._in_frame and _norm's arithmetic, in their order)."""
+    wx, wy, wz = pts[a, b, 0] - origin[0], pts[a, b, 1] - origin[1], pts[a, b, 2] - origin[2]
+    x = wx * rot[0, 0] + wy * rot[1, 0] + wz * rot[2, 0]
+    y = wx * rot[0, 1] + wy * rot[1, 1] + wz * rot[2, 1]
+    z = wx * rot[0, 2] + wy * rot[1, 2] + wz * rot[2, 2]
+    d = math.sqrt(x * x + y * y + z * z)
+    out[0], out[1], out[2] = x / d, y / d, z / d
+    return d
+
+
+@nb.njit(**PRECISE)
+def _gap(dirs, a, b, c, d):
+    """|dirs[a, b] - dirs[c, d]|: how far the direction turns between two probes, rad (chord)."""
+    x, y, z = dirs[a, b, 0] - dirs[c, d, 0], dirs[a, b, 1] - dirs[c, d, 1], dirs[a, b, 2] - dirs[c, d, 2]
+    return math.sqrt(x * x + y * y + z * z)
+
+
+@nb.njit(**PRECISE)
+def probe_view(pts, origin, rot, also, theta, dist, turn_s, turn_p, seen, seen_other):
+    """What the camera at origin (3,) with camera-to-world rotation rot (3, 3) sees of the
+    probe points pts (P, J + 1, 3) (fast_mesh._plan, which documents the rule).
+
+    Writes dist (P, J + 1), mm; turn_s (P - 1, J + 1) and turn_p (P, J), rad, the turns of the
+    direction to the wall between neighbouring probes; seen (P, J + 1) bool, within theta
+    (the lens's largest ray angle, rad) plus those turns plus 0.02 rad of the optical axis;
+    and seen_other the same from the centre `also` (3,) with a margin of 0.1 rad (all False
+    when also is empty).
+    """
+    n_p, n_j = pts.shape[0], pts.shape[1]
+    dirs = np.empty((n_p, n_j, 3))
+    for a in range(n_p):
+        for b in range(n_j):
+            dist[a, b] = _direction(pts, a, b, origin, rot, dirs[a, b])
+    for a in range(n_p - 1):
+        for b in range(n_j):
+            turn_s[a, b] = _gap(dirs, a + 1, b, a, b)
+    for a in range(n_p):
+        for b in range(n_j - 1):
+            turn_p[a, b] = _gap(dirs, a, b + 1, a, b)
+    other = np.empty(3)
+    for a in range(n_p):
+        for b in range(n_j):
+            # The larger turn on either side of the probe, along s and along phi (the ends
+            # repeat their one neighbour's; phi wraps around).
+            ts = max(turn_s[min(a, n_p - 2), b], turn_s[max(a - 1, 0), b])
+            tp = max(turn_p[a, b if b < n_j - 1 else 0], turn_p[a, b - 1 if b > 0 else n_j - 2])
+            reach = theta + ts + tp
+            seen[a, b] = math.acos(min(max(dirs[a, b, 2], -1.0), 1.0)) <= reach + 0.02
+            seen_other[a, b] = False
+            if also.shape[0]:
+                _direction(pts, a, b, also, rot, other)
+                seen_other[a, b] = math.acos(min(max(other[2], -1.0), 1.0)) <= reach + 0.1
+
+
+@nb.njit(**PRECISE)
+def mesh_bands(tabs, s_rows, band_rows, phi_all, phi_at, verts, grads, svals, tris):
+    """The wall's triangles, band by band (fast_mesh._mesh, which documents the bands).
+
+    s_rows (K,) row arc lengths, mm (within [0, s_max]); band_rows (n, 2) each band's first
+    and end row (end excluded); its column angles phi_all[phi_at[k]:phi_at[k + 1]], rad.
+    Writes each band's vertices (rows x columns, row-major, bands in turn) into verts and
+    grads (V, 3) and their arc lengths svals (V,), and its cells' two triangles into tris
+    (T, 3): first every cell's (q00, q10, q01), then every cell's (q10, q11, q01), q_rc the
+    cell's corners. V and T must be the sums over bands of rows x columns and
+    2 (rows - 1)(columns - 1).
+    """
+    cl, folds, fold_next, polyps, polyp_near, geo = unmanaged_scene(tabs)
+    base, t = 0, 0
+    for k in range(band_rows.shape[0]):
+        a0, b0 = band_rows[k, 0], band_rows[k, 1]
+        phi = phi_all[phi_at[k]:phi_at[k + 1]]
+        rows, m = b0 - a0, phi.shape[0]
+        n = rows * m
+        cphi, sphi = np.cos(phi), np.sin(phi)
+        for a in range(rows):
+            _wall_row(cl, folds, fold_next, polyps, polyp_near, geo, s_rows[a0 + a], phi, cphi, sphi, verts, grads,
+                      base + a * m)
+            svals[base + a * m:base + (a + 1) * m] = s_rows[a0 + a]
+        for half in range(2):
+            for a in range(rows - 1):
+                for b in range(m - 1):
+                    q00 = base + a * m + b
+                    q01, q10, q11 = q00 + 1, q00 + m, q00 + m + 1
+                    if half == 0:
+                        tris[t, 0], tris[t, 1], tris[t, 2] = q00, q10, q01
+                    else:
+                        tris[t, 0], tris[t, 1], tris[t, 2] = q10, q11, q01
+                    t += 1
+        base += n
