@@ -56,6 +56,7 @@ import numpy as np
 from prism.datasets.synthetic.fast_mesh import _in_frame, _lens, _mesh, _plan
 from prism.datasets.synthetic.jit_image import encode, fold_edges, gamma_table, project_points, raster
 from prism.datasets.synthetic.jit_march import march_tables, settle
+from prism.datasets.synthetic.jit_mesh import camera_tube
 from prism.datasets.synthetic.jit_pixels import occluded, shade_pixels, trace_pixels
 from prism.datasets.synthetic.jit_scene import scene_tables, texture_tables
 from prism.datasets.synthetic.path import CameraPath
@@ -69,12 +70,10 @@ OCC_ZOOM = 1.0  # resolution of the occlusion raster, relative to the image (0.5
 
 
 
-def _camera_s(scene: ColonScene, origin: np.ndarray) -> float:
-    """Arc length of the camera centre (3,): scene.tube_coordinates without its BLAS product."""
-    nodes = scene.centre[::8]
-    start = float(np.argmin(((nodes - origin) ** 2).sum(axis=1))) * 8 * scene.ds_mm
-    o = [np.array([float(v)]) for v in origin]
-    return float(scene._newton_s(*o, np.array([start]), 12)[0])
+def _camera(scene: ColonScene, origin: np.ndarray) -> tuple[float, float]:
+    """(s, f) of the camera centre (3,), mm: its arc length (from the nearest centreline node
+    on scene._coarse_s's 4 mm grid) and the wall function there (jit_mesh.camera_tube)."""
+    return camera_tube(scene_tables(scene), origin, max(1, int(round(4.0 / scene.ds_mm))))
 
 
 _SCRATCH = threading.local()
@@ -131,8 +130,8 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
     tabs, tex = scene_tables(scene), texture_tables(scene)
     width, height = lens.width, lens.height
     rot, origin = np.ascontiguousarray(pose[:3, :3]), np.ascontiguousarray(pose[:3, 3])
-    s_cam = _camera_s(scene, origin)
-    check_inside(scene, origin, s_cam)
+    s_cam, f_cam = _camera(scene, origin)
+    check_inside(scene, origin, s_cam, f_cam)
 
     also = nxt[:3, 3] if nxt is not None and options.occlusion else None
     verts, grads, svals, tris, is_cap = _mesh(scene, *_plan(scene, lens, origin, rot, s_cam, also))
@@ -147,15 +146,17 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
     pix = lens.pix
     n_pix = width * height
     out32 = np.zeros((3, n_pix), dtype=np.float32)  # z-depth, shading, specular
-    out64 = _scratch("out64", (4, n_pix), fill=0.0)  # t, fold x, fold height, fold lift
+    # Scratch read only where a pixel is valid (fold_edges) or a ray has a seed (settle), so
+    # left unfilled: they are written there first.
+    out64 = _scratch("out64", (4, n_pix))  # t, fold x, fold height, fold lift
     vec32 = np.zeros((2, n_pix, 3), dtype=np.float32)  # albedo, camera-frame normal
     linear = _scratch("linear", (n_pix, 3), fill=0.0)
-    fold_id = _scratch("fold_id", (n_pix,), np.int64, fill=0)
+    fold_id = _scratch("fold_id", (n_pix,), np.int64)
     images = (out32, out64, vec32, linear, fold_id)
     light = np.array([options.light_mm, *options.light_rgb, options.specular, options.shininess], dtype=np.float64)
-    t_hit, s_hit = _scratch("t_hit", (pix.size,), fill=0.0), _scratch("s_hit", (pix.size,), fill=0.0)
-    state = _scratch("state", (pix.size, 6), fill=0.0)
-    status = _scratch("status", (pix.size,), np.int8, fill=0)
+    t_hit, s_hit = _scratch("t_hit", (pix.size,)), _scratch("s_hit", (pix.size,))
+    state = _scratch("state", (pix.size, 6))
+    status = _scratch("status", (pix.size,), np.int8)  # trace_pixels writes every ray's
     trace_pixels(tabs, origin, rot, rays, pix, zbuf, win, bary, tris, svals, is_cap, float(options.max_depth_mm),
                  t_hit, s_hit, state, status)
     # Rays Newton's method could not settle (they graze the wall near the seed), pixels with

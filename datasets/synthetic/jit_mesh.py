@@ -17,7 +17,7 @@ import math
 import numba as nb
 import numpy as np
 
-from prism.datasets.synthetic.jit_scene import PRECISE, gradient, index, radius, unmanaged_scene
+from prism.datasets.synthetic.jit_scene import PRECISE, evaluate, gradient, index, radius, unmanaged_scene
 
 
 @nb.njit(**dict(PRECISE, inline="always"))
@@ -149,3 +149,20 @@ def mesh_bands(tabs, s_rows, band_rows, phi_all, phi_at, verts, grads, svals, tr
                         tris[t, 0], tris[t, 1], tris[t, 2] = q10, q11, q01
                     t += 1
         base += n
+
+
+@nb.njit(**PRECISE)
+def camera_tube(tabs, origin, step):
+    """(s, f) of the camera centre origin (3,), mm: its arc length (scene.tube_coordinates:
+    the nearest centreline node of every `step`-th sample, then 12 Newton steps) and f there
+    (f > 0 inside the lumen), where the plan and trace.check_inside need them. One point
+    through numpy's array code cost ~3 ms a frame in call overheads; here ~2 us."""
+    cl, folds, fold_next, polyps, polyp_near, geo = unmanaged_scene(tabs)
+    best, start = np.inf, 0.0
+    for k in range(0, int(geo[1]), step):
+        dx, dy, dz = cl[k, 0] - origin[0], cl[k, 1] - origin[1], cl[k, 2] - origin[2]
+        d2 = dx * dx + dy * dy + dz * dz
+        if d2 < best:
+            best, start = d2, k * geo[0]
+    e = evaluate(cl, folds, fold_next, polyps, polyp_near, geo, origin[0], origin[1], origin[2], start, 12)
+    return e[1], e[0]

@@ -82,10 +82,11 @@ def _free_radius(scene: ColonScene, tab: dict, i, rho, f, gamma: float):
     return _SAFETY * np.maximum(ball, local)
 
 
-def check_inside(scene: ColonScene, origin: np.ndarray, s_origin: float) -> None:
+def check_inside(scene: ColonScene, origin: np.ndarray, s_origin: float, f: float | None = None) -> None:
     """Raise InputError (naming the pose) unless the camera centre `origin` (3,), mm, whose arc
-    length is `s_origin` (mm), lies inside the lumen (f > 0): every ray starts there."""
-    f0 = float(scene.surface_residual(origin[None], s_guess=np.array([s_origin]))[0])
+    length is `s_origin` (mm), lies inside the lumen (f > 0): every ray starts there. `f`: the
+    wall function there (mm) when the caller has it already (the fast renderer's kernels)."""
+    f0 = float(scene.surface_residual(origin[None], s_guess=np.array([s_origin]))[0]) if f is None else float(f)
     if not f0 > 0:
         raise InputError("pose", f"camera centre {origin.tolist()} is not inside the colon (f = {f0:.3f} mm)")
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from prism.datasets.synthetic import make_path, make_scene
-from prism.datasets.synthetic.fast import _camera_s
+from prism.datasets.synthetic.fast import _camera
 from prism.datasets.synthetic.fast_mesh import _lens, _mesh, _plan
 from prism.datasets.synthetic.jit_mesh import mesh_bands, probe_view, wall_grid
 from prism.datasets.synthetic.jit_scene import scene_tables
@@ -71,7 +71,7 @@ def test_probe_view_is_its_array_statement(scene):
     path = make_path(scene, 12, 0.5, 3)
     pose, nxt = path.poses[4], path.poses[5]
     rot, origin, also = pose[:3, :3].copy(), pose[:3, 3].copy(), nxt[:3, 3].copy()
-    s = np.linspace(max(_camera_s(scene, origin) - 20.0, 0.0), _camera_s(scene, origin) + 80.0, 101)
+    s = np.linspace(max(_camera(scene, origin)[0] - 20.0, 0.0), _camera(scene, origin)[0] + 80.0, 101)
     pts = np.empty((101 * 65, 3))
     wall_grid(scene_tables(scene), s, np.linspace(0.0, 2 * math.pi, 65), pts, np.empty((0, 3)))
     pts = pts.reshape(101, 65, 3)
@@ -121,7 +121,7 @@ def test_the_frame_s_mesh_is_closed_and_covers_what_the_lens_sees(scene, also):
     path = make_path(scene, 12, 0.5, 3)
     pose = path.poses[3]
     rot, origin = pose[:3, :3].copy(), pose[:3, 3].copy()
-    s_cam = _camera_s(scene, origin)
+    s_cam = _camera(scene, origin)[0]
     nxt = path.poses[4][:3, 3] if also else None
     verts, grads, svals, tris, is_cap = _mesh(scene, *_plan(scene, lens, origin, rot, s_cam, nxt))
     assert tris.min() >= 0 and tris.max() == len(verts) - 1
@@ -141,3 +141,16 @@ def test_the_frame_s_mesh_is_closed_and_covers_what_the_lens_sees(scene, also):
     u = (tv * pv).sum(-1) / det
     v = (np.cross(tv, e1) * d).sum(-1) / det
     assert ((u >= 0) & (v >= 0) & (u + v <= 1)).any()
+
+
+def test_the_camera_s_arc_length_and_wall_function_are_scene_s(scene):
+    path = make_path(scene, 30, 0.5, 3)
+    for pose in path.poses[::7]:
+        origin = pose[:3, 3].copy()
+        s, f = _camera(scene, origin)
+        s_ref, _, _ = scene.tube_coordinates(origin[None])
+        assert s == pytest.approx(float(s_ref[0]), abs=1e-9)
+        assert f == pytest.approx(float(scene.surface_residual(origin[None])[0]), abs=1e-9)
+        assert f > 0  # the path keeps the camera inside
+    outside = path.poses[0][:3, 3] + 100.0
+    assert _camera(scene, outside)[1] < 0
