@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from prism.datasets.synthetic.fields import field_mask
-from prism.datasets.synthetic.jit_mesh import mesh_bands, probe_view, wall_grid
+from prism.datasets.synthetic.jit_mesh import mesh_bands, plan_density, probe_view, wall_grid
 from prism.datasets.synthetic.jit_scene import scene_tables
 from prism.datasets.synthetic.render import _camera_rays
 from prism.datasets.synthetic.scene import FOLD_SUPPORT, ColonScene
@@ -85,14 +85,6 @@ def _in_frame(a: np.ndarray, rot: np.ndarray) -> np.ndarray:
     return a[..., 0:1] * rot[0] + a[..., 1:2] * rot[1] + a[..., 2:3] * rot[2]
 
 
-def _norm(a: np.ndarray) -> np.ndarray:
-    """|a| over the last axis (np.linalg.norm's, to rounding) in 0.07 ms instead of 0.18 for
-    the (~200, 65, 3) probe of a frame (norm squares into a temporary first). This einsum runs
-    on the calling thread (checked: CPU/wall 1.0 with 4 OpenBLAS threads); `a @ rot` as an
-    einsum does not (1.9), hence `_in_frame`."""
-    return np.sqrt(np.einsum("...i,...i->...", a, a))
-
-
 # ---------------------------------------------------------------- the parametric mesh
 def _grid(scene: ColonScene, s_rows: np.ndarray, phi: np.ndarray, gradient: bool = True):
     """Wall points of the (K rows, J columns) grid of arc lengths s_rows (K,) and angles phi (J,).
@@ -123,12 +115,6 @@ def _fold_curvature(scene: ColonScene, s: np.ndarray) -> np.ndarray:
     return out
 
 
-def _shift(a: np.ndarray, k: int) -> np.ndarray:
-    """`a` moved k rows down (k > 0) or up, repeating the edge row (no wrap-around)."""
-    idx = np.clip(np.arange(a.shape[0]) - k, 0, a.shape[0] - 1)
-    return a[idx]
-
-
 def _plan(scene: ColonScene, lens: _Lens, origin, rot, s_cam: float, also=None):
     """Where the mesh needs rows and columns, from a coarse probe of the wall (1 mm x 64 angles).
 
@@ -154,31 +140,13 @@ def _plan(scene: ColonScene, lens: _Lens, origin, rot, s_cam: float, also=None):
     seen, seen_other = np.empty((n_s, n_probe + 1), dtype=bool), np.empty((n_s, n_probe + 1), dtype=bool)
     probe_view(pts, origin, rot, np.empty(0) if also is None else np.ascontiguousarray(also, dtype=np.float64),
                float(lens.theta), dist, turn_s, turn_p, seen, seen_other)
-    seen_p = seen[:, 1:] | seen[:, :-1]  # (P, 64) a column interval is seen at either end
-    seen_p = seen_p | np.roll(seen_p, 1, axis=1) | np.roll(seen_p, -1, axis=1)
-    seen_p = seen_p | _shift(seen_p, 1) | _shift(seen_p, -1)
-    seen_s = seen[1:] | seen[:-1]  # (P - 1, 65)
-
-    d = np.where(seen, dist, np.inf).min(axis=1)
-    d = np.minimum(d, np.minimum(_shift(d, 1), _shift(d, -1)))
-    mm_per_px = lens.alpha * np.where(np.isfinite(d), d, 1e3)
-    kappa = _fold_curvature(scene, probe_s)
-    # The fold's chord error kappa ds^2 / 8 stays below _SAG_PX pixels at the row's distance.
-    dens = np.sqrt(kappa / (8.0 * _SAG_PX * mm_per_px))
-    seg = np.maximum(dens[1:], dens[:-1])
-    rate_s = np.where(seen_s, turn_s, 0.0).max(axis=1) / np.diff(probe_s)
-    seg = np.maximum(seg, rate_s / (_STEP_PX * lens.alpha))
-    seg = np.where(seen_s.any(axis=1), np.maximum(seg, 1.0 / _MAX_ROW_MM), 1.0 / _MAX_ROW_MM)
+    seg = np.empty(n_s - 1)  # rows needed per mm in each probe interval
+    col_density = np.empty((n_s, n_probe))
+    plan_density(seen, seen_other, dist, turn_s, turn_p, probe_s, _fold_curvature(scene, probe_s), float(lens.alpha),
+                 _STEP_PX, _SAG_PX, _MAX_ROW_MM, seg, col_density)
     cum = np.concatenate([[0.0], np.cumsum(seg * np.diff(probe_s))])
     n_rows = max(2, int(math.ceil(cum[-1])) + 1)
     s_rows = np.interp(np.linspace(0.0, cum[-1], n_rows), cum, probe_s)
-    col_density = np.where(seen_p, turn_p * (n_probe / (2 * math.pi)) / (_STEP_PX * lens.alpha), 0.0)
-    if also is not None:
-        # What only the other centre sees gets one column per probe interval.
-        extra = seen_other[:, 1:] | seen_other[:, :-1]
-        extra = extra | np.roll(extra, 1, axis=1) | np.roll(extra, -1, axis=1)
-        extra = extra | _shift(extra, 1) | _shift(extra, -1)
-        col_density = np.where(extra & ~seen_p, 64.0 / (2 * math.pi), col_density)
     return s_rows, probe_s, col_density
 
 

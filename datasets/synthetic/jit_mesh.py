@@ -4,10 +4,10 @@ whole mesh in one pass.
 
 Written as loops because the numpy they replace spent most of its time between operations:
 the probe of a frame (~200 x 65 points) went through ~40 array operations of 10-60 us each,
-and the mesh through ten bands of a dozen small ones (5-7 ms of a 360x288 frame on the 2-core
-Zen 1 VM for what is ~1 ms of arithmetic). Every value is the one the numpy code computed, in
-the same order of operations (no fastmath), so the mesh is the same to the last bit (tested
-in tests/datasets/test_synthetic_mesh.py against the numpy statements it replaces).
+and the mesh through ten bands of a dozen small ones (plan and mesh 12.3 ms of a 360x288
+frame on the 2-core Zen 1 VM, now ~4.3). The arithmetic is the numpy code's, in its order
+(no fastmath): the plan and mesh agree with it to 1e-12 (norms summed in another order);
+tests/datasets/test_synthetic_mesh.py checks each kernel against an array statement of it.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import math
 import numba as nb
 import numpy as np
 
-from prism.datasets.synthetic.jit_scene import PRECISE, evaluate, gradient, index, radius, unmanaged_scene
+from prism.datasets.synthetic.jit_scene import PRECISE, evaluate, gradient, index, radius, unmanaged, unmanaged_scene
 
 
 @nb.njit(**dict(PRECISE, inline="always"))
@@ -57,23 +57,22 @@ def wall_grid(tabs, s_rows, phi, pts, grads):
                   a * phi.shape[0])
 
 
-@nb.njit(**PRECISE)
-def _direction(pts, a, b, origin, rot, out):
-    """out[:] = the unit direction (camera frame) from origin (3,) to pts[a, b]; returns its
-    distance, mm (fast_mesh._in_frame and _norm's arithmetic, in their order)."""
+@nb.njit(**dict(PRECISE, inline="always"))
+def _direction(pts, a, b, origin, rot):
+    """The unit direction (camera frame) from origin (3,) to pts[a, b] and its distance, mm:
+    (x, y, z, d) (fast_mesh._in_frame and _norm's arithmetic, in their order)."""
     wx, wy, wz = pts[a, b, 0] - origin[0], pts[a, b, 1] - origin[1], pts[a, b, 2] - origin[2]
     x = wx * rot[0, 0] + wy * rot[1, 0] + wz * rot[2, 0]
     y = wx * rot[0, 1] + wy * rot[1, 1] + wz * rot[2, 1]
     z = wx * rot[0, 2] + wy * rot[1, 2] + wz * rot[2, 2]
     d = math.sqrt(x * x + y * y + z * z)
-    out[0], out[1], out[2] = x / d, y / d, z / d
-    return d
+    return x / d, y / d, z / d, d
 
 
-@nb.njit(**PRECISE)
+@nb.njit(**dict(PRECISE, inline="always"))
 def _gap(dirs, a, b, c, d):
-    """|dirs[a, b] - dirs[c, d]|: how far the direction turns between two probes, rad (chord)."""
-    x, y, z = dirs[a, b, 0] - dirs[c, d, 0], dirs[a, b, 1] - dirs[c, d, 1], dirs[a, b, 2] - dirs[c, d, 2]
+    """|dirs[:, a, b] - dirs[:, c, d]|: how far the direction turns between two probes, rad (chord)."""
+    x, y, z = dirs[0, a, b] - dirs[0, c, d], dirs[1, a, b] - dirs[1, c, d], dirs[2, a, b] - dirs[2, c, d]
     return math.sqrt(x * x + y * y + z * z)
 
 
@@ -88,18 +87,18 @@ def probe_view(pts, origin, rot, also, theta, dist, turn_s, turn_p, seen, seen_o
     and seen_other the same from the centre `also` (3,) with a margin of 0.1 rad (all False
     when also is empty).
     """
+    cl_pts, o, r, oth = unmanaged(pts), unmanaged(origin), unmanaged(rot), unmanaged(also)
     n_p, n_j = pts.shape[0], pts.shape[1]
-    dirs = np.empty((n_p, n_j, 3))
+    dirs = np.empty((3, n_p, n_j))
     for a in range(n_p):
         for b in range(n_j):
-            dist[a, b] = _direction(pts, a, b, origin, rot, dirs[a, b])
+            dirs[0, a, b], dirs[1, a, b], dirs[2, a, b], dist[a, b] = _direction(cl_pts, a, b, o, r)
     for a in range(n_p - 1):
         for b in range(n_j):
             turn_s[a, b] = _gap(dirs, a + 1, b, a, b)
     for a in range(n_p):
         for b in range(n_j - 1):
             turn_p[a, b] = _gap(dirs, a, b + 1, a, b)
-    other = np.empty(3)
     for a in range(n_p):
         for b in range(n_j):
             # The larger turn on either side of the probe, along s and along phi (the ends
@@ -107,11 +106,78 @@ def probe_view(pts, origin, rot, also, theta, dist, turn_s, turn_p, seen, seen_o
             ts = max(turn_s[min(a, n_p - 2), b], turn_s[max(a - 1, 0), b])
             tp = max(turn_p[a, b if b < n_j - 1 else 0], turn_p[a, b - 1 if b > 0 else n_j - 2])
             reach = theta + ts + tp
-            seen[a, b] = math.acos(min(max(dirs[a, b, 2], -1.0), 1.0)) <= reach + 0.02
+            seen[a, b] = math.acos(min(max(dirs[2, a, b], -1.0), 1.0)) <= reach + 0.02
             seen_other[a, b] = False
             if also.shape[0]:
-                _direction(pts, a, b, also, rot, other)
-                seen_other[a, b] = math.acos(min(max(other[2], -1.0), 1.0)) <= reach + 0.1
+                z = _direction(cl_pts, a, b, oth, r)[2]
+                seen_other[a, b] = math.acos(min(max(z, -1.0), 1.0)) <= reach + 0.1
+
+
+@nb.njit(**PRECISE)
+def _dilate(mask):
+    """mask (P, J) dilated by one probe interval either way in phi (wrapping around), then by
+    one probe row either way in s (the ends repeat): np.roll along phi, then a clipped shift."""
+    n_p, n_j = mask.shape
+    wide, out = np.empty_like(mask), np.empty_like(mask)
+    for a in range(n_p):
+        for b in range(n_j):
+            wide[a, b] = mask[a, b] or mask[a, b - 1 if b > 0 else n_j - 1] or mask[a, b + 1 if b < n_j - 1 else 0]
+    for a in range(n_p):
+        lo, hi = max(a - 1, 0), min(a + 1, n_p - 1)
+        for b in range(n_j):
+            out[a, b] = wide[lo, b] or wide[a, b] or wide[hi, b]
+    return out
+
+
+@nb.njit(**PRECISE)
+def plan_density(seen, seen_other, dist, turn_s, turn_p, probe_s, kappa, alpha, step_px, sag_px, max_row_mm, seg,
+                 col_density):
+    """The mesh's needs from probe_view's output (fast_mesh._plan, which documents the rule).
+
+    seen, seen_other, dist (P, J + 1), turn_s (P - 1, J + 1), turn_p (P, J) as probe_view
+    writes them; probe_s (P,) the probe rows, mm; kappa (P,) the folds' crest curvature there,
+    1/mm; alpha the lens's smallest angle between neighbouring pixels, rad; step_px, sag_px
+    the largest mesh step and fold chord error, pixels; max_row_mm the largest row step.
+    Writes seg (P - 1,) rows needed per mm in each probe interval and col_density (P, J)
+    columns needed per radian in each probe column interval (0 where not seen from the camera;
+    J / 2 pi where only seen from `also`).
+    """
+    n_p, n_j = turn_p.shape
+    # A column interval counts as seen when either end is, dilated by one interval and row.
+    ends, ends_other = np.empty((n_p, n_j), np.bool_), np.empty((n_p, n_j), np.bool_)
+    for a in range(n_p):
+        for b in range(n_j):
+            ends[a, b] = seen[a, b + 1] or seen[a, b]
+            ends_other[a, b] = seen_other[a, b + 1] or seen_other[a, b]
+    near = np.empty(n_p)
+    for a in range(n_p):
+        near[a] = np.inf
+        for b in range(n_j + 1):
+            if seen[a, b]:
+                near[a] = min(near[a], dist[a, b])
+    dens = np.empty(n_p)
+    for a in range(n_p):
+        d = min(near[a], min(near[max(a - 1, 0)], near[min(a + 1, n_p - 1)]))
+        mm_per_px = alpha * (d if math.isfinite(d) else 1e3)
+        # The fold's chord error kappa ds^2 / 8 stays below sag_px pixels at the row's distance.
+        dens[a] = math.sqrt(kappa[a] / (8.0 * sag_px * mm_per_px))
+    for a in range(n_p - 1):
+        rate, any_seen = 0.0, False
+        for b in range(n_j + 1):
+            if seen[a + 1, b] or seen[a, b]:
+                any_seen = True
+                rate = max(rate, turn_s[a, b])
+        need = max(max(dens[a + 1], dens[a]), rate / (probe_s[a + 1] - probe_s[a]) / (step_px * alpha))
+        seg[a] = max(need, 1.0 / max_row_mm) if any_seen else 1.0 / max_row_mm
+    seen_p, seen_other_p = _dilate(ends), _dilate(ends_other)
+    for a in range(n_p):
+        for b in range(n_j):
+            if seen_p[a, b]:
+                col_density[a, b] = turn_p[a, b] * (n_j / (2 * math.pi)) / (step_px * alpha)
+            elif seen_other_p[a, b]:
+                col_density[a, b] = n_j / (2 * math.pi)  # only the other centre sees it: one column
+            else:
+                col_density[a, b] = 0.0
 
 
 @nb.njit(**PRECISE)

@@ -12,7 +12,7 @@ import pytest
 from prism.datasets.synthetic import make_path, make_scene
 from prism.datasets.synthetic.fast import _camera
 from prism.datasets.synthetic.fast_mesh import _lens, _mesh, _plan
-from prism.datasets.synthetic.jit_mesh import mesh_bands, probe_view, wall_grid
+from prism.datasets.synthetic.jit_mesh import mesh_bands, plan_density, probe_view, wall_grid
 from prism.datasets.synthetic.jit_scene import scene_tables
 from prism.datasets.synthetic.writers.c3vd import camera as c3vd_camera
 
@@ -88,6 +88,47 @@ def test_probe_view_is_its_array_statement(scene):
         assert (got != ref).sum() <= 2
     probe_view(pts, origin, rot, np.empty(0), theta, *out)
     assert not out[4].any()  # no other centre: nothing seen from it
+
+
+def _density_numpy(seen, seen_other, dist, turn_s, turn_p, probe_s, kappa, alpha, step, sag, max_row):
+    """What plan_density computes, in array statements."""
+    def dilate(m):
+        m = m | np.roll(m, 1, axis=1) | np.roll(m, -1, axis=1)
+        return m | np.vstack([m[:1], m[:-1]]) | np.vstack([m[1:], m[-1:]])
+    seen_p = dilate(seen[:, 1:] | seen[:, :-1])
+    other_p = dilate(seen_other[:, 1:] | seen_other[:, :-1])
+    seen_s = seen[1:] | seen[:-1]
+    d = np.where(seen, dist, np.inf).min(axis=1)
+    d = np.minimum(d, np.minimum(np.r_[d[:1], d[:-1]], np.r_[d[1:], d[-1:]]))
+    dens = np.sqrt(kappa / (8.0 * sag * alpha * np.where(np.isfinite(d), d, 1e3)))
+    rate = np.where(seen_s, turn_s, 0.0).max(axis=1) / np.diff(probe_s)
+    seg = np.maximum(np.maximum(dens[1:], dens[:-1]), rate / (step * alpha))
+    seg = np.where(seen_s.any(axis=1), np.maximum(seg, 1.0 / max_row), 1.0 / max_row)
+    n_j = turn_p.shape[1]
+    cols = np.where(seen_p, turn_p * (n_j / (2 * np.pi)) / (step * alpha), 0.0)
+    return seg, np.where(other_p & ~seen_p, n_j / (2 * np.pi), cols)
+
+
+def test_plan_density_is_its_array_statement(scene):
+    rng = np.random.default_rng(4)
+    n_p, n_j = 60, 64
+    # Seen patches (not noise: dilation then has edges to grow), distances, turns, curvatures.
+    seen = np.zeros((n_p, n_j + 1), bool)
+    seen[10:30, 5:25] = True
+    seen[40:42, 60:] = True  # wraps around in phi
+    seen_other = np.zeros_like(seen)
+    seen_other[25:50, 20:40] = True
+    dist = rng.uniform(2.0, 80.0, seen.shape)
+    turn_s, turn_p = rng.uniform(0.0, 0.05, (n_p - 1, n_j + 1)), rng.uniform(0.0, 0.05, (n_p, n_j))
+    probe_s = np.cumsum(rng.uniform(0.8, 1.2, n_p))
+    kappa = np.where(rng.random(n_p) < 0.3, rng.uniform(0.1, 2.0, n_p), 0.0)
+    args = (seen, seen_other, dist, turn_s, turn_p, probe_s, kappa, 0.004, 6.0, 0.25, 2.0)
+    seg, cols = np.empty(n_p - 1), np.empty((n_p, n_j))
+    plan_density(*args, seg, cols)
+    want_seg, want_cols = _density_numpy(*args)
+    np.testing.assert_allclose(seg, want_seg, rtol=1e-14)
+    np.testing.assert_allclose(cols, want_cols, rtol=1e-14)
+    assert (seg > 0.5).any() and (cols == 0).any() and (cols == n_j / (2 * np.pi)).any()
 
 
 def test_mesh_bands_lays_two_triangles_a_cell_band_by_band(scene):
