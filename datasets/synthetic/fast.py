@@ -10,7 +10,7 @@ The wall is a parametric surface: the point of tube coordinates (s, phi) is
 so instead of marching every ray from the camera (render.py / trace.py), a frame is made in
 four steps:
 
-1. Dice (fast_mesh._plan, fast_mesh._mesh, numpy). A probe of the wall (1 mm x 64 angles)
+1. Dice (fast_mesh._plan, fast_mesh._mesh; jit_mesh.py). A probe of the wall (1 mm x 64 angles)
    says how fast the direction to the wall turns with s and phi and what the lens can see;
    rows of constant s and columns of phi are spaced so that a mesh step turns the view by at
    most a few pixels and a fold's chord stays within a quarter pixel of it. The far end is

@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from prism.datasets.synthetic.fields import field_mask
-from prism.datasets.synthetic.jit_mesh import mesh_bands, plan_density, probe_view, wall_grid
+from prism.datasets.synthetic.jit_mesh import band_columns, mesh_bands, plan_density, probe_view, wall_grid
 from prism.datasets.synthetic.jit_scene import scene_tables
 from prism.datasets.synthetic.render import _camera_rays
 from prism.datasets.synthetic.scene import FOLD_SUPPORT, ColonScene
@@ -150,69 +150,28 @@ def _plan(scene: ColonScene, lens: _Lens, origin, rot, s_cam: float, also=None):
     return s_rows, probe_s, col_density
 
 
-def _columns(density: np.ndarray):
-    """Angles (J,) of a band's columns, rad, from its (64,) columns-per-radian need (0: unseen).
-
-    The columns span the shortest arc holding every seen probe interval; inside it they are
-    spaced by the need (at least one per probe interval), so the mesh is fine only where it has
-    to be. None when nothing is seen.
-    """
-    mask = density > 0
-    n = mask.size
-    if not mask.any():
-        return None
-    step = 2 * math.pi / n
-    if mask.all():
-        first, count = 0, n
-    else:
-        # The arc is the complement of the longest circular run of unseen intervals.
-        m2 = np.concatenate([mask, mask]).astype(np.int8)
-        edges = np.flatnonzero(np.diff(np.concatenate([[1], m2, [1]])))
-        starts, ends = edges[0::2], edges[1::2]
-        longest = np.argmax(ends - starts)
-        first, count = int(ends[longest]), int(starts[longest] + n - ends[longest])
-    k = (first + np.arange(count)) % n
-    need = np.maximum(density[k] * step, 1.0)  # columns in each probe interval of the arc
-    cum = np.concatenate([[0.0], np.cumsum(need)])
-    n_cols = int(math.ceil(cum[-1]))
-    at = np.interp(np.linspace(0.0, cum[-1], n_cols + 1), cum, np.arange(count + 1, dtype=np.float64))
-    return (first + at) * step
-
-
 def _mesh(scene: ColonScene, s_rows: np.ndarray, probe_s: np.ndarray, col_density: np.ndarray):
     """Vertices, gradients, arc lengths, triangles and a cap flag of the whole mesh.
 
     Rows are cut into bands of `_BAND_ROWS`; a band's columns follow the largest need of
-    its probe rows (`_columns`), and it takes one row of each neighbour, so neighbouring
+    its probe rows (jit_mesh.band_columns), and it takes one row of each neighbour, so neighbouring
     bands overlap by a strip and leave no crack between them. The far end is closed by a
     fan (the cap) from the last row's centre.
     """
     chunk = np.arange(len(s_rows)) // _BAND_ROWS
     starts = np.concatenate([[0], np.nonzero(np.diff(chunk))[0] + 1])
     ends = np.concatenate([starts[1:], [len(s_rows)]])
-    bands, phis = [], []
-    for a, b in zip(starts, ends):
-        a0, b0 = max(a - 1, 0), min(b + 1, len(s_rows))
-        lo = max(int(np.searchsorted(probe_s, s_rows[a0])) - 1, 0)
-        hi = int(np.searchsorted(probe_s, s_rows[b0 - 1])) + 1
-        phi = _columns(col_density[lo:hi].max(axis=0))
-        if b0 - a0 < 2 or phi is None:
-            continue
-        bands.append((a0, b0))
-        phis.append(phi)
-    rows = np.array(bands, dtype=np.int64).reshape(-1, 2)
-    cols = np.array([len(p) for p in phis], dtype=np.int64)
+    rows, phi_all, phi_at = band_columns(s_rows, probe_s, col_density, np.stack([starts, ends], axis=-1))
+    cols = np.diff(phi_at)
     n_verts = int(((rows[:, 1] - rows[:, 0]) * cols).sum())
     n_tris = int((2 * (rows[:, 1] - rows[:, 0] - 1) * (cols - 1)).sum())
-    closed = len(bands) > 0 and bands[-1][1] == len(s_rows)  # the last band reaches the far end
+    closed = len(rows) > 0 and rows[-1, 1] == len(s_rows)  # the last band reaches the far end
     n_cap = int(cols[-1]) - 1 if closed else 0
     verts = np.empty((n_verts + closed, 3))
     grads = np.empty((n_verts + closed, 3))
     svals = np.empty(n_verts + closed)
     tris = np.empty((n_tris + n_cap, 3), dtype=np.int64)
     s = np.ascontiguousarray(np.clip(s_rows, 0.0, scene.s_max), dtype=np.float64)
-    phi_at = np.concatenate([[0], np.cumsum(cols)]).astype(np.int64)
-    phi_all = np.concatenate(phis) if phis else np.zeros(0)
     mesh_bands(scene_tables(scene), s, rows, phi_all, phi_at, verts, grads, svals, tris)
     if closed:
         # The cap: a fan from the centre of the last row's ring (it has no gradient).

@@ -181,6 +181,76 @@ def plan_density(seen, seen_other, dist, turn_s, turn_p, probe_s, kappa, alpha, 
 
 
 @nb.njit(**PRECISE)
+def _columns(density):
+    """Angles (J,) of a band's columns, rad, from its (n,) columns-per-radian need (0: unseen);
+    empty when nothing is seen.
+
+    The columns span the shortest arc holding every seen probe interval (the complement of
+    the longest circular run of unseen ones, the first if several tie); inside it they are
+    spaced by the need (at least one per probe interval), so the mesh is fine only where it
+    has to be.
+    """
+    n = density.shape[0]
+    step = 2 * math.pi / n
+    first, count = 0, n
+    if (density > 0).all():
+        pass
+    elif not (density > 0).any():
+        return np.empty(0)
+    else:
+        best, run = -1, 0
+        for k in range(2 * n):  # the mask twice over: a run across phi = 0 is whole once
+            if density[k % n] > 0:
+                run = 0
+                continue
+            run += 1
+            if run > best and (k + 1 == 2 * n or density[(k + 1) % n] > 0):
+                best, first = run, k + 1
+        count = n - best
+    cum = np.empty(count + 1)
+    cum[0] = 0.0
+    for k in range(count):
+        cum[k + 1] = cum[k] + max(density[(first + k) % n] * step, 1.0)  # columns in each interval
+    n_cols = int(math.ceil(cum[count]))
+    at = np.interp(np.linspace(0.0, cum[count], n_cols + 1), cum, np.arange(count + 1).astype(np.float64))
+    return (first + at) * step
+
+
+@nb.njit(**PRECISE)
+def band_columns(s_rows, probe_s, col_density, band_rows):
+    """The mesh's bands: rows a .. b - 1 of band_rows (n, 2) each take one row of their
+    neighbours (so that they overlap by a strip) and the columns of the largest need
+    col_density (P, J) of the probe rows they span (`_columns`). Returns (rows (m, 2) the
+    bands kept (at least two rows, something seen), phi_all, phi_at (m + 1,)): band k's
+    column angles are phi_all[phi_at[k]:phi_at[k + 1]], rad (mesh_bands' input)."""
+    k_rows = s_rows.shape[0]
+    rows = np.empty((band_rows.shape[0], 2), np.int64)
+    parts = []
+    kept = 0
+    for k in range(band_rows.shape[0]):
+        a0, b0 = max(band_rows[k, 0] - 1, 0), min(band_rows[k, 1] + 1, k_rows)
+        lo = max(np.searchsorted(probe_s, s_rows[a0]) - 1, 0)
+        hi = np.searchsorted(probe_s, s_rows[b0 - 1]) + 1
+        need = np.zeros(col_density.shape[1])
+        for p in range(lo, min(hi, col_density.shape[0])):
+            for b in range(col_density.shape[1]):
+                need[b] = max(need[b], col_density[p, b])
+        phi = _columns(need)
+        if b0 - a0 < 2 or phi.shape[0] == 0:
+            continue
+        rows[kept, 0], rows[kept, 1] = a0, b0
+        parts.append(phi)
+        kept += 1
+    phi_at = np.zeros(kept + 1, np.int64)
+    for k in range(kept):
+        phi_at[k + 1] = phi_at[k] + parts[k].shape[0]
+    phi_all = np.empty(phi_at[kept])
+    for k in range(kept):
+        phi_all[phi_at[k]:phi_at[k + 1]] = parts[k]
+    return rows[:kept].copy(), phi_all, phi_at
+
+
+@nb.njit(**PRECISE)
 def mesh_bands(tabs, s_rows, band_rows, phi_all, phi_at, verts, grads, svals, tris):
     """The wall's triangles, band by band (fast_mesh._mesh, which documents the bands).
 

@@ -12,7 +12,7 @@ import pytest
 from prism.datasets.synthetic import make_path, make_scene
 from prism.datasets.synthetic.fast import _camera
 from prism.datasets.synthetic.fast_mesh import _lens, _mesh, _plan
-from prism.datasets.synthetic.jit_mesh import mesh_bands, plan_density, probe_view, wall_grid
+from prism.datasets.synthetic.jit_mesh import _columns, mesh_bands, plan_density, probe_view, wall_grid
 from prism.datasets.synthetic.jit_scene import scene_tables
 from prism.datasets.synthetic.writers.c3vd import camera as c3vd_camera
 
@@ -129,6 +129,42 @@ def test_plan_density_is_its_array_statement(scene):
     np.testing.assert_allclose(seg, want_seg, rtol=1e-14)
     np.testing.assert_allclose(cols, want_cols, rtol=1e-14)
     assert (seg > 0.5).any() and (cols == 0).any() and (cols == n_j / (2 * np.pi)).any()
+
+
+def _columns_numpy(density):
+    """What jit_mesh._columns computes, in array statements (None: nothing seen)."""
+    mask, n = density > 0, density.size
+    if not mask.any():
+        return None
+    first, count = 0, n
+    if not mask.all():
+        edges = np.flatnonzero(np.diff(np.concatenate([[1], np.tile(mask, 2).astype(np.int8), [1]])))
+        starts, ends = edges[0::2], edges[1::2]  # the runs of unseen intervals, twice over
+        longest = np.argmax(ends - starts)
+        first, count = int(ends[longest]), int(n - (ends[longest] - starts[longest]))
+    need = np.maximum(density[(first + np.arange(count)) % n] * (2 * np.pi / n), 1.0)
+    cum = np.concatenate([[0.0], np.cumsum(need)])
+    at = np.interp(np.linspace(0.0, cum[-1], int(np.ceil(cum[-1])) + 1), cum, np.arange(count + 1.0))
+    return (first + at) * (2 * np.pi / n)
+
+
+@pytest.mark.parametrize("seen", ["all", "none", "middle", "across phi = 0", "two tied gaps"])
+def test_band_columns_span_the_shortest_arc_holding_what_is_seen(seen):
+    rng = np.random.default_rng(5)
+    density = rng.uniform(0.5, 40.0, 64)
+    off = {"all": [], "none": range(64), "middle": [*range(0, 20), *range(50, 64)],
+           "across phi = 0": range(10, 40), "two tied gaps": [*range(0, 10), *range(30, 40)]}[seen]
+    density[list(off)] = 0.0
+    got, want = _columns(density), _columns_numpy(density)
+    if want is None:
+        assert got.size == 0
+        return
+    np.testing.assert_allclose(got, want, rtol=1e-14)
+    # Every seen interval's middle lies within the arc, and the columns are at least one an interval.
+    seen_mid = (np.flatnonzero(density > 0) + 0.5) * 2 * np.pi / 64
+    rel = (seen_mid - got[0]) % (2 * np.pi)
+    assert (rel <= got[-1] - got[0] + 1e-12).all()
+    assert len(got) - 1 >= (density > 0).sum()
 
 
 def test_mesh_bands_lays_two_triangles_a_cell_band_by_band(scene):
