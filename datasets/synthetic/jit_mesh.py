@@ -17,10 +17,10 @@ import math
 import numba as nb
 import numpy as np
 
-from prism.datasets.synthetic.jit_scene import PRECISE, evaluate, gradient, index, radius, unmanaged, unmanaged_scene
+from prism.datasets.synthetic.jit_scene import PRECISE, evaluate_call, gradient, index, radius, unmanaged, unmanaged_scene
 
 
-@nb.njit(**dict(PRECISE, inline="always"))
+@nb.njit(**PRECISE)  # called a row at a time, by wall_grid and mesh_bands: one compiled copy
 def _wall_row(cl, folds, fold_next, polyps, polyp_near, geo, s, phi, cphi, sphi, pts, grads, at):
     """Row s of the grid: the wall points of angles phi (J,) (cos and sin given) into rows
     at .. at + J - 1 of pts (V, 3), mm, and the gradient of f there into grads (V, 3) (or
@@ -181,73 +181,88 @@ def plan_density(seen, seen_other, dist, turn_s, turn_p, probe_s, kappa, alpha, 
 
 
 @nb.njit(**PRECISE)
-def _columns(density):
-    """Angles (J,) of a band's columns, rad, from its (n,) columns-per-radian need (0: unseen);
-    empty when nothing is seen.
-
-    The columns span the shortest arc holding every seen probe interval (the complement of
-    the longest circular run of unseen ones, the first if several tie); inside it they are
-    spaced by the need (at least one per probe interval), so the mesh is fine only where it
-    has to be.
-    """
+def _arc(density):
+    """The arc of a band's columns from its (n,) columns-per-radian need (0: unseen): (first,
+    count), the probe intervals first .. first + count - 1 (mod n), the shortest arc holding
+    every seen interval (the complement of the longest circular run of unseen ones, the first
+    if several tie); count 0 when nothing is seen."""
     n = density.shape[0]
+    n_seen = 0
+    for k in range(n):
+        n_seen += density[k] > 0
+    if n_seen == n or n_seen == 0:
+        return 0, (n if n_seen else 0)
+    best, first, run = -1, 0, 0
+    for k in range(2 * n):  # the mask twice over: a run across phi = 0 is whole once
+        if density[k % n] > 0:
+            run = 0
+            continue
+        run += 1
+        if run > best and (k + 1 == 2 * n or density[(k + 1) % n] > 0):
+            best, first = run, k + 1
+    return first, n - best
+
+
+@nb.njit(**PRECISE)
+def _columns(density, first, count, out):
+    """The column angles of the arc (first, count) of `_arc`, rad, into out (J,) (J - 1 the
+    ceiling of the arc's total need; J = 0 writes nothing): spaced by the need, at least one
+    column per probe interval, so the mesh is fine only where it has to be. Returns J."""
+    n = density.shape[0]
+    if count == 0:
+        return 0
     step = 2 * math.pi / n
-    first, count = 0, n
-    if (density > 0).all():
-        pass
-    elif not (density > 0).any():
-        return np.empty(0)
-    else:
-        best, run = -1, 0
-        for k in range(2 * n):  # the mask twice over: a run across phi = 0 is whole once
-            if density[k % n] > 0:
-                run = 0
-                continue
-            run += 1
-            if run > best and (k + 1 == 2 * n or density[(k + 1) % n] > 0):
-                best, first = run, k + 1
-        count = n - best
     cum = np.empty(count + 1)
     cum[0] = 0.0
     for k in range(count):
         cum[k + 1] = cum[k] + max(density[(first + k) % n] * step, 1.0)  # columns in each interval
     n_cols = int(math.ceil(cum[count]))
-    at = np.interp(np.linspace(0.0, cum[count], n_cols + 1), cum, np.arange(count + 1).astype(np.float64))
-    return (first + at) * step
+    if out.shape[0] == 0:
+        return n_cols + 1
+    # Evenly spaced over the cumulative need, mapped back to intervals (np.interp's slope form).
+    j = 0
+    for c in range(n_cols + 1):
+        x = cum[count] * c / n_cols if c < n_cols else cum[count]
+        while j < count - 1 and x >= cum[j + 1]:
+            j += 1
+        at = (1.0 / (cum[j + 1] - cum[j])) * (x - cum[j]) + j
+        out[c] = (first + at) * step
+    return n_cols + 1
 
 
 @nb.njit(**PRECISE)
 def band_columns(s_rows, probe_s, col_density, band_rows):
     """The mesh's bands: rows a .. b - 1 of band_rows (n, 2) each take one row of their
     neighbours (so that they overlap by a strip) and the columns of the largest need
-    col_density (P, J) of the probe rows they span (`_columns`). Returns (rows (m, 2) the
-    bands kept (at least two rows, something seen), phi_all, phi_at (m + 1,)): band k's
+    col_density (P, J) of the probe rows they span (`_arc`, `_columns`). Returns (rows (m, 2)
+    the bands kept (at least two rows, something seen), phi_all, phi_at (m + 1,)): band k's
     column angles are phi_all[phi_at[k]:phi_at[k + 1]], rad (mesh_bands' input)."""
-    k_rows = s_rows.shape[0]
-    rows = np.empty((band_rows.shape[0], 2), np.int64)
-    parts = []
+    k_rows, n_b = s_rows.shape[0], band_rows.shape[0]
+    rows = np.empty((n_b, 2), np.int64)
+    need = np.zeros((n_b, col_density.shape[1]))
+    arcs = np.empty((n_b, 2), np.int64)
+    phi_at = np.zeros(n_b + 1, np.int64)
+    none = np.empty(0)
     kept = 0
-    for k in range(band_rows.shape[0]):
+    for k in range(n_b):
         a0, b0 = max(band_rows[k, 0] - 1, 0), min(band_rows[k, 1] + 1, k_rows)
         lo = max(np.searchsorted(probe_s, s_rows[a0]) - 1, 0)
-        hi = np.searchsorted(probe_s, s_rows[b0 - 1]) + 1
-        need = np.zeros(col_density.shape[1])
-        for p in range(lo, min(hi, col_density.shape[0])):
+        hi = min(np.searchsorted(probe_s, s_rows[b0 - 1]) + 1, col_density.shape[0])
+        for p in range(lo, hi):
             for b in range(col_density.shape[1]):
-                need[b] = max(need[b], col_density[p, b])
-        phi = _columns(need)
-        if b0 - a0 < 2 or phi.shape[0] == 0:
+                need[kept, b] = max(need[kept, b], col_density[p, b])
+        first, count = _arc(need[kept])
+        if b0 - a0 < 2 or count == 0:
+            need[kept] = 0.0
             continue
         rows[kept, 0], rows[kept, 1] = a0, b0
-        parts.append(phi)
+        arcs[kept, 0], arcs[kept, 1] = first, count
+        phi_at[kept + 1] = phi_at[kept] + _columns(need[kept], first, count, none)
         kept += 1
-    phi_at = np.zeros(kept + 1, np.int64)
-    for k in range(kept):
-        phi_at[k + 1] = phi_at[k] + parts[k].shape[0]
     phi_all = np.empty(phi_at[kept])
     for k in range(kept):
-        phi_all[phi_at[k]:phi_at[k + 1]] = parts[k]
-    return rows[:kept].copy(), phi_all, phi_at
+        _columns(need[k], arcs[k, 0], arcs[k, 1], phi_all[phi_at[k]:phi_at[k + 1]])
+    return rows[:kept].copy(), phi_all, phi_at[:kept + 1].copy()
 
 
 @nb.njit(**PRECISE)
@@ -300,5 +315,5 @@ def camera_tube(tabs, origin, step):
         d2 = dx * dx + dy * dy + dz * dz
         if d2 < best:
             best, start = d2, k * geo[0]
-    e = evaluate(cl, folds, fold_next, polyps, polyp_near, geo, origin[0], origin[1], origin[2], start, 12)
+    e = evaluate_call(cl, folds, fold_next, polyps, polyp_near, geo, origin[0], origin[1], origin[2], start, 12)
     return e[1], e[0]

@@ -12,7 +12,7 @@ import pytest
 from prism.datasets.synthetic import make_path, make_scene
 from prism.datasets.synthetic.fast import _camera
 from prism.datasets.synthetic.fast_mesh import _lens, _mesh, _plan
-from prism.datasets.synthetic.jit_mesh import _columns, mesh_bands, plan_density, probe_view, wall_grid
+from prism.datasets.synthetic.jit_mesh import _arc, _columns, mesh_bands, plan_density, probe_view, wall_grid
 from prism.datasets.synthetic.jit_scene import scene_tables
 from prism.datasets.synthetic.writers.c3vd import camera as c3vd_camera
 
@@ -155,9 +155,12 @@ def test_band_columns_span_the_shortest_arc_holding_what_is_seen(seen):
     off = {"all": [], "none": range(64), "middle": [*range(0, 20), *range(50, 64)],
            "across phi = 0": range(10, 40), "two tied gaps": [*range(0, 10), *range(30, 40)]}[seen]
     density[list(off)] = 0.0
-    got, want = _columns(density), _columns_numpy(density)
+    first, count = _arc(density)
+    n = _columns(density, first, count, np.empty(0))
+    got, want = np.empty(n), _columns_numpy(density)
+    assert _columns(density, first, count, got) == n
     if want is None:
-        assert got.size == 0
+        assert count == n == 0
         return
     np.testing.assert_allclose(got, want, rtol=1e-14)
     # Every seen interval's middle lies within the arc, and the columns are at least one an interval.
