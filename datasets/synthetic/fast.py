@@ -1,7 +1,7 @@
 """The fast renderer of the procedural colon: the same image formation and ground truth as
 `render.render_frame` (the reference, kept for tests and benchmarks), found by rasterising the
 wall's parametric form and refining every pixel on the exact surface in compiled loops
-(numba kernels: jit_scene.py, jit_image.py, jit_pixels.py, jit_march.py).
+(numba kernels: jit_scene.py, jit_image.py, jit_pixels.py, jit_march.py, jit_noise.py).
 
 The wall is a parametric surface: the point of tube coordinates (s, phi) is
 
@@ -32,8 +32,9 @@ four steps:
    nearer than a point (or an outline next to it), f is sampled along the segment from that
    centre to the point, and a sample beyond the wall hides it (the reference's margin: the
    segment stops max(0.3 mm, 1%) short of the point). Fold edges by edges.py's rule, and
-   render._encode's vignetting, gamma and sensor noise (the same normal draws from
-   `np.random.default_rng(seed)`).
+   render._encode's vignetting, gamma and sensor noise (its Gaussian read and shot noise, the
+   normal draws from a ziggurat on SplitMix64 seeded with the frame's seed, jit_noise.py: the
+   same distribution as the reference's `np.random.default_rng(seed)`, not the same bits).
 
 Deterministic: the same arguments give byte-identical arrays; a frame rendered alone equals
 the same frame of a sequence. How it compares with the reference (tests/datasets/
@@ -56,6 +57,7 @@ import numpy as np
 from prism.datasets.synthetic.fast_mesh import _in_frame, _lens, _mesh, _plan
 from prism.datasets.synthetic.jit_image import encode, fold_edges, gamma_table, project_points, raster
 from prism.datasets.synthetic.jit_march import march_tables, settle
+from prism.datasets.synthetic.jit_noise import standard_normals
 from prism.datasets.synthetic.jit_pixels import occluded, shade_pixels, trace_pixels
 from prism.datasets.synthetic.jit_scene import scene_tables, texture_tables
 from prism.datasets.synthetic.path import CameraPath
@@ -198,8 +200,9 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
         occlusion[pix[hp[hidden]]] = 255
     rgb = np.zeros((height, width, 3), dtype=np.uint8)
     noise = np.zeros((0, 0, 0))
-    if options.noise:  # the same draws as default_rng(seed).standard_normal((height, width, 3))
-        noise = np.random.default_rng(seed).standard_normal(out=_scratch("noise", (height, width, 3)))
+    if options.noise:  # standard normals from the seed (jit_noise: not default_rng's bits, 6x faster)
+        noise = _scratch("noise", (height, width, 3))
+        standard_normals(np.uint64(seed), noise)
     encode(linear.reshape(height, width, 3), ok, float(options.vignetting), float(options.exposure),
            gamma_table(options.gamma), noise, float(options.read_noise),
            float(options.shot_noise), rgb)

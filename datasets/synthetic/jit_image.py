@@ -5,7 +5,8 @@ Each is a loop over points, triangles or pixels: `project` projects through fast
 table (bilinear, error ~1e-3 px); `raster` finds the nearest triangle at each pixel centre (a
 tie in distance goes to the lower triangle index); `fold_edges` is edges.fold_edge_map (the
 same labels, tested equal) and `encode` render._encode (the gamma power through a table over
-each octave of the linear value: relative error < 1e-6, i.e. < 3e-4 of an 8-bit step).
+the mantissa and one over the octave, both read off the value's bits: relative error < 1e-7,
+i.e. < 3e-5 of an 8-bit step).
 """
 
 from __future__ import annotations
@@ -14,11 +15,15 @@ import math
 
 import numba as nb
 import numpy as np
+from llvmlite import ir
+from numba.core import types
+from numba.extending import intrinsic
 
 from prism.datasets.synthetic.edges import JUMP, MIN_FOLD_HEIGHT_MM, MIN_FOLD_LIFT_MM, MIN_JUMP_MM
 from prism.datasets.synthetic.jit_scene import INLINE, JIT, unmanaged
 
-_GAMMA_CELLS = 2048  # table cells over a mantissa octave [0.5, 1)
+_CELL_BITS = 11
+_GAMMA_CELLS = 1 << _CELL_BITS  # table cells over a mantissa octave [1, 2)
 _GAMMA_OCTAVES = 64  # values below 2^-64 encode as 0 (255 * 2^(-64/2.2) < 1e-6)
 
 
@@ -202,28 +207,44 @@ def fold_edges(t, valid, in_field, rays, fid, x, height, lift, out):
 
 
 def gamma_table(gamma: float) -> np.ndarray:
-    """The tables of `_gamma` for x -> x^(1/gamma): (GAMMA_CELLS + 2,) values of m^(1/gamma)
-    for mantissas m on [0.5, 1] (one cell spare), then (GAMMA_OCTAVES + 1,) values of
-    2^(e / gamma) for exponents e = -GAMMA_OCTAVES .. 0."""
-    m = 0.5 + 0.5 * np.arange(_GAMMA_CELLS + 2) / _GAMMA_CELLS
-    e = np.arange(-_GAMMA_OCTAVES, 1, dtype=np.float64)
+    """The tables of `_gamma` for x -> x^(1/gamma): (GAMMA_CELLS + 1,) values of m^(1/gamma)
+    for mantissas m = 1 + i / GAMMA_CELLS on [1, 2], then (GAMMA_OCTAVES,) values of
+    2^(e / gamma) for exponents e = -GAMMA_OCTAVES .. -1."""
+    m = 1.0 + np.arange(_GAMMA_CELLS + 1) / _GAMMA_CELLS
+    e = np.arange(-_GAMMA_OCTAVES, 0, dtype=np.float64)
     return np.concatenate([m ** (1.0 / gamma), 2.0 ** (e / gamma)])
+
+
+@intrinsic
+def _bits(typingctx, x):
+    """The IEEE-754 bits of the float64 x as an int64 (a register move, no call)."""
+    if not isinstance(x, types.Float) or x.bitwidth != 64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+    return types.int64(x), codegen
+
+
+_SMALLEST = 2.0 ** -_GAMMA_OCTAVES  # below it x^(1/gamma) < 2^(-64/2.2): encodes as 0
+_BELOW_ONE = 1.0 - 2.0 ** -53
 
 
 @nb.njit(**INLINE)
 def _gamma(x, table):
-    """x^(1/gamma) for x in [0, 1]: 2^(e / gamma) times the table's mantissa power."""
-    if x <= 0.0:
-        return 0.0
-    if x >= 1.0:
-        return 1.0
-    m, e = math.frexp(x)  # x = m 2^e, m in [0.5, 1), e <= 0
-    if e < -_GAMMA_OCTAVES:
-        return 0.0
-    f = (m - 0.5) * (2.0 * _GAMMA_CELLS)
-    i = int(f)
-    f -= i
-    return (table[i] + f * (table[i + 1] - table[i])) * table[_GAMMA_CELLS + 2 + _GAMMA_OCTAVES + e]
+    """x^(1/gamma) for any x (0 below 2^-64 and for NaN, 1 from 1 on): x = m 2^e read from its
+    bits (mantissa m on [1, 2), e in -64..-1), the table's m^(1/gamma) (linear between cells:
+    relative error < 1e-7) times its 2^(e / gamma). Selects, no branches: whether a value is
+    dark or saturated is a coin flip for the branch predictor."""
+    xc = min(max(x, _SMALLEST), _BELOW_ONE)
+    bits = _bits(xc)
+    e = (bits >> 52) - 1023
+    cell = (bits >> (52 - _CELL_BITS)) & (_GAMMA_CELLS - 1)
+    frac = (bits & ((1 << (52 - _CELL_BITS)) - 1)) * (1.0 / (1 << (52 - _CELL_BITS)))
+    m = table[cell] + frac * (table[cell + 1] - table[cell])
+    y = m * table[_GAMMA_CELLS + 1 + _GAMMA_OCTAVES + e]
+    y = 1.0 if x >= 1.0 else y
+    return y if x >= _SMALLEST else 0.0
 
 
 @nb.njit(**JIT)
@@ -233,8 +254,10 @@ def encode(linear, in_field, vignetting, exposure, table, noise, read, shot, out
     array for none), black outside the field."""
     h, w = in_field.shape
     table = unmanaged(table)
-    quarter = 0.25 * (w * w + h * h)
+    # vig * exposure = exposure - fall * (du^2 + dv^2): no division per pixel.
+    fall = exposure * vignetting / (0.25 * (w * w + h * h))
     with_noise = noise.size > 0
+    read2, shot2 = read * read, shot * shot
     for r in range(h):
         dv = r - (h - 1) / 2.0
         for c in range(w):
@@ -242,10 +265,9 @@ def encode(linear, in_field, vignetting, exposure, table, noise, read, shot, out
                 out[r, c, 0] = out[r, c, 1] = out[r, c, 2] = 0
                 continue
             du = c - (w - 1) / 2.0
-            vig = 1.0 - vignetting * (du * du + dv * dv) / quarter
+            gain = exposure - fall * (du * du + dv * dv)
             for k in range(3):
-                x = min(max(linear[r, c, k] * vig * exposure, 0.0), 1.0)
-                value = 255.0 * _gamma(x, table)
+                value = 255.0 * _gamma(linear[r, c, k] * gain, table)
                 if with_noise:
-                    value += math.sqrt(read * read + shot * shot * value) * noise[r, c, k]
+                    value += math.sqrt(read2 + shot2 * value) * noise[r, c, k]
                 out[r, c, k] = np.uint8(min(max(np.rint(value), 0.0), 255.0))

@@ -139,12 +139,21 @@ def test_normals_shading_and_albedo_agree_with_the_reference(pairs, name):
 
 
 def test_noise_and_vignetting_are_the_reference_s(scene, path):
-    # Same seed, same linear image up to the geometry: the same sensor noise is drawn.
+    # The fast renderer draws its own normals (jit_noise), not default_rng's bits. The same
+    # image formation then shows as: without noise, the reference's image (vignetting and
+    # exposure); with it, the same spread between two seeds (the noise's power, 0.3 dB ~ 7
+    # standard errors of a PSNR over these 23k values), and a fast frame as far from the
+    # reference's as another seed of the reference is.
     cam = CAMERAS["pinhole-radtan"]
-    ref = render_frame(scene, cam, path.poses[1], seed=4, options=RenderOptions(occlusion=False))
-    fast = render_frame_fast(scene, cam, path.poses[1], seed=4, options=RenderOptions(occlusion=False))
+    quiet = RenderOptions(occlusion=False, noise=False)
+    ref_quiet = render_frame(scene, cam, path.poses[1], seed=4, options=quiet)
+    assert psnr(ref_quiet.rgb, render_frame_fast(scene, cam, path.poses[1], seed=4, options=quiet).rgb) >= 35.0
+    ref, ref2, fast, fast2 = (render(scene, cam, path.poses[1], seed=seed, options=RenderOptions(occlusion=False))
+                              for render in (render_frame, render_frame_fast) for seed in (4, 5))
+    between = psnr(ref.rgb, ref2.rgb)
+    assert abs(psnr(fast.rgb, fast2.rgb) - between) < 0.3
+    assert psnr(ref.rgb, fast.rgb) > between - 0.3
     clean = render_frame_fast(scene, cam, path.poses[1], seed=4, options=CLEAN)
-    assert psnr(ref.rgb, fast.rgb) >= 35.0
     assert psnr(clean.rgb, fast.rgb) < 35.0  # noise and vignetting are really there
 
 

@@ -1,16 +1,18 @@
-"""The fast renderer's compiled kernels (jit_scene, jit_image) against the numpy code they
-re-state: scene.py's wall and gradient, texture.py's albedo, edges.py's fold edges and
-render.py's encoding, point by point."""
+"""The fast renderer's compiled kernels (jit_scene, jit_image, jit_noise) against the numpy
+code they re-state: scene.py's wall and gradient, texture.py's albedo, edges.py's fold edges and
+render.py's encoding, point by point; the sensor noise's normal draws against N(0, 1)."""
 
 from __future__ import annotations
 
 import numba as nb
 import numpy as np
 import pytest
+from scipy import stats
 
 from prism.datasets.synthetic import RenderOptions, make_scene
 from prism.datasets.synthetic.edges import fold_edge_map
 from prism.datasets.synthetic.jit_image import encode, fold_edges, gamma_table
+from prism.datasets.synthetic.jit_noise import standard_normals
 from prism.datasets.synthetic.jit_scene import (
     albedo_wet,
     evaluate,
@@ -21,7 +23,7 @@ from prism.datasets.synthetic.jit_scene import (
     unmanaged_texture,
     wall_grid,
 )
-from prism.datasets.synthetic.render import _encode
+from prism.datasets.synthetic.render import _encode, frame_seed
 
 
 @pytest.fixture(scope="module")
@@ -149,3 +151,55 @@ def test_encoding_is_render_s(options):
     # when it lies that close to a half level.
     assert diff.max() <= 1
     assert (diff > 0).mean() < 1e-3
+
+
+def _normals(seed, n):
+    out = np.empty(n)
+    standard_normals(np.uint64(seed), out)
+    return out
+
+
+def test_noise_draws_are_standard_normal():
+    n = 1_000_000
+    x = _normals(frame_seed(5, 3), n)
+    # Each moment within 5 standard errors of N(0, 1)'s.
+    assert abs(x.mean()) < 5 / np.sqrt(n)
+    assert abs(x.std() - 1.0) < 5 / np.sqrt(2 * n)
+    assert abs(stats.skew(x)) < 5 * np.sqrt(6 / n)
+    assert abs(stats.kurtosis(x)) < 5 * np.sqrt(24 / n)
+    assert stats.kstest(x, "norm").pvalue > 1e-3
+    # 200 bins of equal probability: the ziggurat's layers and wedges (KS sees the CDF only).
+    counts = np.bincount(np.minimum((stats.norm.cdf(x) * 200).astype(int), 199), minlength=200)
+    assert stats.chisquare(counts).pvalue > 1e-3
+    # The tail beyond the base layer's edge r = 3.654 (drawn by its own method).
+    tail = 2 * stats.norm.sf(3.6541528853610088) * n
+    assert abs((np.abs(x) > 3.6541528853610088).sum() - tail) < 5 * np.sqrt(tail)
+    assert abs((x > 4.5).sum() - stats.norm.sf(4.5) * n) < 5 * np.sqrt(stats.norm.sf(4.5) * n) + 1
+
+
+def test_noise_draws_are_deterministic_and_seeds_independent():
+    n = 200_000
+    a = _normals(frame_seed(9, 1), n)
+    np.testing.assert_array_equal(a, _normals(frame_seed(9, 1), n))
+    np.testing.assert_array_equal(a[:1000], _normals(frame_seed(9, 1), 1000))  # a prefix of the same stream
+    bound = 5 / np.sqrt(n)  # |correlation| of independent draws
+    for other in (frame_seed(9, 2), frame_seed(10, 1), 0, 1):
+        b = _normals(other, n)
+        assert not np.array_equal(a[:10], b[:10])
+        assert abs(np.corrcoef(a, b)[0, 1]) < bound
+    c = _normals(1, n)  # adjacent seeds are unrelated streams, not shifted copies
+    assert abs(np.corrcoef(_normals(0, n), c)[0, 1]) < bound
+    for lag in (1, 2, 3, 360 * 3):  # within a frame: channels, neighbours, rows
+        assert abs(np.corrcoef(a[:-lag], a[lag:])[0, 1]) < bound
+
+
+def test_noise_tail_is_the_normal_s():
+    # Beyond r the ziggurat draws by Marsaglia's tail method: its ~2600 draws in 1e7 against
+    # the normal truncated at r (a wrong acceptance test gives an exponential tail).
+    r = 3.6541528853610088
+    tail = np.concatenate([np.abs(x[np.abs(x) > r]) for x in (_normals(frame_seed(7, i), 1_000_000)
+                                                              for i in range(10))])
+    assert abs(tail.size - 2 * stats.norm.sf(r) * 1e7) < 5 * np.sqrt(2 * stats.norm.sf(r) * 1e7)
+    truncated = stats.truncnorm(r, np.inf)
+    assert stats.kstest(tail, truncated.cdf).pvalue > 1e-3
+    assert abs(tail.mean() - truncated.mean()) < 4 * truncated.std() / np.sqrt(tail.size)  # KS is weak here
