@@ -101,20 +101,20 @@ def _scratch(name: str, shape: tuple, dtype=np.float64, fill=None) -> np.ndarray
 
 def _draw(lut, verts, grads, tris, use_tri, centre, rot, width, height, shift=(0.0, 0.0), zoom=1.0,
           depth_only=False):
-    """Rasterise the triangles `use_tri` of the mesh seen from `centre` on a (height, width)
-    grid of the image's pixels x zoom + shift: (zbuf, win, bary) (win and bary empty when
-    `depth_only`), scratch arrays (`_scratch`) valid until the next frame's."""
+    """Rasterise the triangles `use_tri` of the mesh seen from `centre` that have a vertex
+    facing it (grads . (vertex - centre) < 0) on a (height, width) grid of the image's pixels
+    x zoom + shift: (zbuf, win, bary) (win and bary empty when `depth_only`), scratch arrays
+    (`_scratch`) valid until the next frame's."""
     uv = _scratch("uv", (len(verts), 2))
     dist = _scratch("dist", (len(verts),))
-    project_points(*lut, verts, centre, rot, np.asarray(shift, dtype=np.float64), float(zoom), uv, dist)
-    front = np.einsum("ij,ij->i", grads, verts - centre) < 0
-    use = use_tri & (front[tris[:, 0]] | front[tris[:, 1]] | front[tris[:, 2]])
+    front = _scratch("front", (len(verts),), np.bool_)
+    project_points(*lut, verts, grads, centre, rot, np.asarray(shift, dtype=np.float64), float(zoom), uv, dist, front)
     pass_ = "occlusion" if depth_only else "frame"
     zbuf = _scratch("zbuf " + pass_, (width * height,), fill=np.inf)
     n = 0 if depth_only else width * height
     win = _scratch("win", (n,), np.int64, fill=-1)
     bary = _scratch("bary", (n, 2), fill=0.0)
-    raster(uv, dist, tris, use, width, height, zbuf, win, bary)
+    raster(uv, dist, front, tris, use_tri, width, height, zbuf, win, bary)
     return zbuf, win, bary
 
 

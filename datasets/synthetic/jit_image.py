@@ -16,7 +16,7 @@ import math
 import numba as nb
 import numpy as np
 from llvmlite import ir
-from numba.core import types
+from numba.core import cgutils, types
 from numba.extending import intrinsic
 
 from prism.datasets.synthetic.edges import JUMP, MIN_FOLD_HEIGHT_MM, MIN_FOLD_LIFT_MM, MIN_JUMP_MM
@@ -28,14 +28,12 @@ _GAMMA_OCTAVES = 64  # values below 2^-64 encode as 0 (255 * 2^(-64/2.2) < 1e-6)
 
 
 @nb.njit(**INLINE)
-def project(lut_u, lut_v, scale, sig_max, x, y, z):
-    """u, v (pixels) of the direction (x, y, z) (camera frame, any length) through the lens's
-    table over the stereographic chart (fast_mesh._Lens); NaN outside the table."""
+def to_chart(scale, sig_max, x, y, z):
+    """Table cell coordinates (gx, gy) over the stereographic chart (fast_mesh._Lens) of the
+    direction (x, y, z) (camera frame, any length); NaN where the chart has none."""
     den = math.sqrt(x * x + y * y + z * z) + z
-    if not den > 0.0:
-        return np.nan, np.nan
-    inv = scale / den
-    return chart_to_pixel(lut_u, lut_v, x * inv + sig_max * scale, y * inv + sig_max * scale)
+    inv = scale / den if den > 0.0 else np.nan
+    return x * inv + sig_max * scale, y * inv + sig_max * scale
 
 
 @nb.njit(**INLINE)
@@ -56,21 +54,62 @@ def chart_to_pixel(lut_u, lut_v, gx, gy):
     return u, v
 
 
+@intrinsic
+def _prefetch(typingctx, arr, i, j):
+    """Ask the processor to fetch arr[i, j] (a 2-D array, indices in range) into its caches
+    (llvm.prefetch: no fault, no wait)."""
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1], args[2]], wraparound=False)
+        i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
+                                            "llvm.prefetch.p0i8")
+        # read, keep in all cache levels, data
+        builder.call(fn, [builder.bitcast(ptr, i8p), ir.Constant(i32, 0), ir.Constant(i32, 3), ir.Constant(i32, 1)])
+        return context.get_dummy_value()
+    return types.void(arr, i, j), codegen
+
+
+@nb.njit(**INLINE)
+def _cell(g, n):
+    """The table row or column of chart coordinate g for a prefetch (0 outside [0, n) or NaN)."""
+    return int(g) if (g >= 0.0 and g < n) else 0
+
+
+_AHEAD = 16  # points between a lookup's prefetch and the lookup
+
+
 @nb.njit(**JIT)
-def project_points(lut_u, lut_v, scale, sig_max, pts, centre, rot, shift, zoom, uv, dist):
+def project_points(lut_u, lut_v, scale, sig_max, pts, grads, centre, rot, shift, zoom, uv, dist, front):
     """Project world points pts (m, 3) seen from `centre` (3,) with camera-to-world rotation
-    `rot` into uv (m, 2) pixels (then x zoom + shift: a grid around the image) and their
-    distances from the centre into dist (m,)."""
+    `rot` into uv (m, 2) pixels (then x zoom + shift: a grid around the image), their
+    distances from the centre into dist (m,), and into front (m,) bool whether the gradient
+    grads (m, 3) there faces the centre (grad . (p - centre) < 0).
+
+    Two passes: the chart coordinates of every point first (kept in uv), then the table
+    lookups, each point's four cells prefetched _AHEAD points before. The tables (2 x 2 MB)
+    are out of L2: the lookups of one pass took 70 ns a point, waiting on memory in turn."""
     lut_u, lut_v = unmanaged(lut_u), unmanaged(lut_v)
-    for k in range(pts.shape[0]):
+    m, n = pts.shape[0], lut_u.shape[0] - 1
+    for k in range(m):
         wx, wy, wz = pts[k, 0] - centre[0], pts[k, 1] - centre[1], pts[k, 2] - centre[2]
         x = wx * rot[0, 0] + wy * rot[1, 0] + wz * rot[2, 0]
         y = wx * rot[0, 1] + wy * rot[1, 1] + wz * rot[2, 1]
         z = wx * rot[0, 2] + wy * rot[1, 2] + wz * rot[2, 2]
-        u, v = project(lut_u, lut_v, scale, sig_max, x, y, z)
+        uv[k, 0], uv[k, 1] = to_chart(scale, sig_max, x, y, z)
+        dist[k] = math.sqrt(wx * wx + wy * wy + wz * wz)
+        front[k] = grads[k, 0] * wx + grads[k, 1] * wy + grads[k, 2] * wz < 0.0
+    for k in range(m):
+        j = min(k + _AHEAD, m - 1)
+        ix, iy = _cell(uv[j, 0], n), _cell(uv[j, 1], n)
+        _prefetch(lut_u, iy, ix)
+        _prefetch(lut_u, iy + 1, ix)
+        _prefetch(lut_v, iy, ix)
+        _prefetch(lut_v, iy + 1, ix)
+        u, v = chart_to_pixel(lut_u, lut_v, uv[k, 0], uv[k, 1])
         uv[k, 0] = (u + 0.5) * zoom - 0.5 + shift[0]
         uv[k, 1] = (v + 0.5) * zoom - 0.5 + shift[1]
-        dist[k] = math.sqrt(wx * wx + wy * wy + wz * wz)
 
 
 @nb.njit(**INLINE)
@@ -93,61 +132,104 @@ def _inverse(a):
     return 1.0 / a if a != 0.0 else 0.0
 
 
+_SLACK = 1e-7  # px: a pixel centre this near a triangle's edge counts as inside it
+
+
+@nb.njit(**INLINE)
+def _triangle(uv, dist, tris, k, width, height):
+    """Triangle k's setup for `raster`: (ok, lo_x, hi_x, lo_y, hi_y, a1, b1, c1, a2, b2, c2,
+    ad, bd, cd). Its pixel centres lie in columns lo_x..hi_x, rows lo_y..hi_y (clipped to the
+    grid; ok False: none, or degenerate, or a vertex NaN); the barycentric weights of vertices 1
+    and 2 and the distance are affine in the pixel (x, y): l = a x + b y + c."""
+    i0, i1, i2 = tris[k, 0], tris[k, 1], tris[k, 2]
+    x0, y0, x1, y1, x2, y2 = uv[i0, 0], uv[i0, 1], uv[i1, 0], uv[i1, 1], uv[i2, 0], uv[i2, 1]
+    area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
+    # Early outs before the setup: a third of a frame's triangles are off the grid or NaN.
+    if not (abs(area) > 1e-12 and math.isfinite(area)):
+        return False, 0, -1, 0, -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    lo_x = max(math.ceil(min(x0, x1, x2) - _SLACK), 0.0)
+    hi_x = min(math.floor(max(x0, x1, x2) + _SLACK), width - 1.0)
+    lo_y = max(math.ceil(min(y0, y1, y2)), 0.0)
+    hi_y = min(math.floor(max(y0, y1, y2)), height - 1.0)
+    if lo_x > hi_x or lo_y > hi_y:
+        return False, 0, -1, 0, -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    inv = 1.0 / area
+    a1, b1 = (y2 - y0) * inv, -(x2 - x0) * inv
+    c1 = -(a1 * x0 + b1 * y0)
+    a2, b2 = -(y1 - y0) * inv, (x1 - x0) * inv
+    c2 = -(a2 * x0 + b2 * y0)
+    d0 = dist[i0]
+    e1, e2 = dist[i1] - d0, dist[i2] - d0
+    ad, bd, cd = a1 * e1 + a2 * e2, b1 * e1 + b2 * e2, d0 + c1 * e1 + c2 * e2
+    return True, int(lo_x), int(hi_x), int(lo_y), int(hi_y), a1, b1, c1, a2, b2, c2, ad, bd, cd
+
+
+@nb.njit(**INLINE)
+def _box_depth(zbuf, lo_x, hi_x, lo_y, hi_y, width, a1, b1, c1, a2, b2, c2, ad, bd, cd):
+    """A triangle's distances into zbuf: every pixel of its bounding box in one loop, inside
+    or not by its three edge functions, kept by a min (no branch: a triangle of the occlusion
+    raster covers ~6 pixels over ~4 rows, and a branchy loop per row mispredicted its exits;
+    1.25x faster measured)."""
+    a0, b0, c0 = -a1 - a2, -b1 - b2, 1.0 - c1 - c2
+    # l >= -|a| _SLACK: the centre within _SLACK px (along the row) of the edge's inside.
+    s0, s1, s2 = -abs(a0) * _SLACK, -abs(a1) * _SLACK, -abs(a2) * _SLACK
+    px, py = lo_x, lo_y
+    for _ in range((hi_x - lo_x + 1) * (hi_y - lo_y + 1)):
+        fx, fy = float(px), float(py)
+        inside = (a0 * fx + b0 * fy + c0 >= s0) & (a1 * fx + b1 * fy + c1 >= s1) & (a2 * fx + b2 * fy + c2 >= s2)
+        d = ad * fx + bd * fy + cd
+        q = py * width + px
+        zbuf[q] = min(zbuf[q], d if inside & (d > 0.0) else np.inf)
+        wrap = px == hi_x
+        px = lo_x if wrap else px + 1
+        py = py + 1 if wrap else py
+
+
 @nb.njit(**JIT)
-def raster(uv, dist, tris, use, width, height, zbuf, win, bary):
+def raster(uv, dist, front, tris, use, width, height, zbuf, win, bary):
     """Nearest triangle at every pixel centre of a (height, width) grid.
 
     uv (n, 2) vertex pixels (NaN: unusable), dist (n,) their distances (the depth test's key),
-    tris (m, 3), use (m,) bool triangles to draw. Fills zbuf (H*W,) with the interpolated
-    distance (inf: none), win (H*W,) with the winner (-1: none) and bary (H*W, 2) with its
-    barycentric weights of vertices 1 and 2; win and bary empty (size 0): the distances only
-    (the occlusion raster: its 2.25x larger grid's winners were 5 MB written for nothing). Each triangle is scanned row by row over the
-    pixel centres between its edges (1e-7 px of slack: a centre on an edge shared by two
-    triangles goes to both; the nearer, or the lower index, wins).
+    front (n,) bool whether each vertex faces the camera (project_points), tris (m, 3), use
+    (m,) bool triangles that may be drawn: those with a vertex in front are. Fills zbuf (H*W,)
+    with the interpolated distance (inf: none), win (H*W,) with the winner (-1: none) and bary
+    (H*W, 2) with its barycentric weights of vertices 1 and 2; win and bary empty (size 0):
+    the distances only (the occlusion raster: its 2.25x larger grid's winners were 5 MB
+    written for nothing). A pixel centre within 1e-7 px of an edge (along its row) is inside:
+    a centre on an edge shared by two triangles goes to both, the nearer (or for winners the
+    lower index) wins.
     """
-    winners = win.size > 0
-    for k in range(tris.shape[0]):
-        if not use[k]:
-            continue
-        i0, i1, i2 = tris[k, 0], tris[k, 1], tris[k, 2]
-        x0, y0, x1, y1, x2, y2 = uv[i0, 0], uv[i0, 1], uv[i1, 0], uv[i1, 1], uv[i2, 0], uv[i2, 1]
-        area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
-        if not (abs(area) > 1e-12 and math.isfinite(area)):
-            continue
-        if max(x0, x1, x2) < 0.0 or min(x0, x1, x2) > width - 1.0:
-            continue
-        lo_y = max(math.ceil(min(y0, y1, y2)), 0.0)
-        hi_y = min(math.floor(max(y0, y1, y2)), height - 1.0)
-        if lo_y > hi_y:
-            continue
-        inv = 1.0 / area
-        # Barycentric weights and the distance are affine in (x, y): l = a x + b y + c.
-        a1, b1 = (y2 - y0) * inv, -(x2 - x0) * inv
-        c1 = -(a1 * x0 + b1 * y0)
-        a2, b2 = -(y1 - y0) * inv, (x1 - x0) * inv
-        c2 = -(a2 * x0 + b2 * y0)
-        d0 = dist[i0]
-        e1, e2 = dist[i1] - d0, dist[i2] - d0
-        ad, bd, cd = a1 * e1 + a2 * e2, b1 * e1 + b2 * e2, d0 + c1 * e1 + c2 * e2
-        a0 = -a1 - a2
-        r0, r1, r2 = _inverse(a0), _inverse(a1), _inverse(a2)
-        for py in range(int(lo_y), int(hi_y) + 1):
-            lo, hi = _span(a1, r1, b1, c1, py, -0.5, width - 0.5)
-            lo, hi = _span(a2, r2, b2, c2, py, lo, hi)
-            lo, hi = _span(a0, r0, -b1 - b2, 1.0 - c1 - c2, py, lo, hi)
-            if not lo <= hi + 2e-7:
+    if win.size > 0:  # one loop each, written out: as an inlined helper, the rows ran 1.3x slower
+        for k in range(tris.shape[0]):
+            if not (use[k] and (front[tris[k, 0]] or front[tris[k, 1]] or front[tris[k, 2]])):
                 continue
-            row = py * width
-            for px in range(int(max(math.ceil(lo - 1e-7), 0.0)), int(min(math.floor(hi + 1e-7), width - 1.0)) + 1):
-                d = ad * px + bd * py + cd
-                q = row + px
-                if d > 0.0 and d < zbuf[q]:
-                    zbuf[q] = d
-                    if not winners:
-                        continue
-                    win[q] = k
-                    bary[q, 0] = a1 * px + b1 * py + c1
-                    bary[q, 1] = a2 * px + b2 * py + c2
+            ok, _, _, lo_y, hi_y, a1, b1, c1, a2, b2, c2, ad, bd, cd = _triangle(uv, dist, tris, k, width, height)
+            if not ok:
+                continue
+            a0 = -a1 - a2
+            r0, r1, r2 = _inverse(a0), _inverse(a1), _inverse(a2)
+            for py in range(lo_y, hi_y + 1):  # the centres between its edges, row by row
+                lo, hi = _span(a1, r1, b1, c1, py, -0.5, width - 0.5)
+                lo, hi = _span(a2, r2, b2, c2, py, lo, hi)
+                lo, hi = _span(a0, r0, -b1 - b2, 1.0 - c1 - c2, py, lo, hi)
+                if not lo <= hi + 2e-7:
+                    continue
+                row = py * width
+                for px in range(int(max(math.ceil(lo - _SLACK), 0.0)), int(min(math.floor(hi + _SLACK), width - 1.0)) + 1):
+                    d = ad * px + bd * py + cd
+                    q = row + px
+                    if d > 0.0 and d < zbuf[q]:
+                        zbuf[q] = d
+                        win[q] = k
+                        bary[q, 0] = a1 * px + b1 * py + c1
+                        bary[q, 1] = a2 * px + b2 * py + c2
+    else:
+        for k in range(tris.shape[0]):
+            if use[k] and (front[tris[k, 0]] or front[tris[k, 1]] or front[tris[k, 2]]):
+                ok, lo_x, hi_x, lo_y, hi_y, a1, b1, c1, a2, b2, c2, ad, bd, cd = _triangle(uv, dist, tris, k, width,
+                                                                                        height)
+                if ok:
+                    _box_depth(zbuf, lo_x, hi_x, lo_y, hi_y, width, a1, b1, c1, a2, b2, c2, ad, bd, cd)
 
 
 @nb.njit(**INLINE)

@@ -11,7 +11,8 @@ from scipy import stats
 
 from prism.datasets.synthetic import RenderOptions, make_scene
 from prism.datasets.synthetic.edges import fold_edge_map
-from prism.datasets.synthetic.jit_image import encode, fold_edges, gamma_table
+from prism.datasets.synthetic.fast_mesh import _lens
+from prism.datasets.synthetic.jit_image import encode, fold_edges, gamma_table, project_points, raster
 from prism.datasets.synthetic.jit_noise import standard_normals
 from prism.datasets.synthetic.jit_scene import (
     albedo_wet,
@@ -203,3 +204,85 @@ def test_noise_tail_is_the_normal_s():
     truncated = stats.truncnorm(r, np.inf)
     assert stats.kstest(tail, truncated.cdf).pvalue > 1e-3
     assert abs(tail.mean() - truncated.mean()) < 4 * truncated.std() / np.sqrt(tail.size)  # KS is weak here
+
+
+def _triangles(rng, n, width, height):
+    """n random triangles of 2-40 px^2 (some off the grid, a few with a NaN vertex) as
+    uv (3n, 2), dist (3n,), tris (n, 3)."""
+    centre = rng.uniform([-3.0, -3.0], [width + 2.0, height + 2.0], (n, 1, 2))
+    uv = (centre + rng.normal(0.0, 2.0, (n, 3, 2))).reshape(-1, 2)
+    uv[rng.random(3 * n) < 0.01] = np.nan
+    return uv, rng.uniform(5.0, 50.0, 3 * n), np.arange(3 * n).reshape(n, 3)
+
+
+def _nearest(uv, dist, tris, draw, width, height):
+    """Brute force: (zbuf, win, bary, unclear) of `raster` by the barycentric weights of every
+    triangle at every pixel centre; unclear: centres within 1e-6 (in weight) of some edge of
+    a drawn triangle, where 1e-7 px of slack and rounding may decide."""
+    py, px = np.mgrid[0:height, 0:width]
+    p = np.stack([px.ravel(), py.ravel()], axis=-1).astype(float)
+    zbuf, win = np.full(p.shape[0], np.inf), np.full(p.shape[0], -1)
+    bary, unclear = np.zeros((p.shape[0], 2)), np.zeros(p.shape[0], dtype=bool)
+    for k in np.nonzero(draw)[0]:
+        a, b, c = uv[tris[k]]
+        m = np.array([b - a, c - a]).T
+        if not np.all(np.isfinite(m)) or abs(np.linalg.det(m)) < 1e-9:
+            continue
+        w = np.linalg.solve(m, (p - a).T).T
+        lam = np.column_stack([1.0 - w.sum(axis=1), w])
+        d = lam @ dist[tris[k]]
+        unclear |= (np.abs(lam) < 1e-6).any(axis=1) & (lam > -1e-6).all(axis=1)
+        take = (lam >= 0.0).all(axis=1) & (d > 0.0) & (d < zbuf)
+        zbuf[take], win[take], bary[take] = d[take], k, w[take]
+    return zbuf, win, bary, unclear
+
+
+def test_raster_is_the_nearest_triangle_at_each_centre():
+    rng = np.random.default_rng(4)
+    width, height = 48, 36
+    uv, dist, tris = _triangles(rng, 1200, width, height)
+    use = rng.random(len(tris)) > 0.1
+    front = rng.random(len(uv)) > 0.3  # a triangle with no vertex in front is not drawn
+    draw = use & front[tris].any(axis=1)
+    ref_z, ref_win, ref_bary, unclear = _nearest(uv, dist, tris, draw, width, height)
+    zbuf, win, bary = np.full(width * height, np.inf), np.full(width * height, -1), np.zeros((width * height, 2))
+    raster(uv, dist, front, tris, use, width, height, zbuf, win, bary)
+    clear = ~unclear
+    assert clear.mean() > 0.9 and (ref_win[clear] >= 0).mean() > 0.5
+    np.testing.assert_array_equal(win[clear], ref_win[clear])
+    np.testing.assert_allclose(zbuf[clear], ref_z[clear], rtol=1e-9)
+    np.testing.assert_allclose(bary[clear], ref_bary[clear], atol=1e-9)
+    # The depth-only raster (the occlusion's: another loop) keeps the same distances.
+    depth = np.full(width * height, np.inf)
+    raster(uv, dist, front, tris, use, width, height, depth, np.zeros(0, np.int64), np.zeros((0, 2)))
+    np.testing.assert_allclose(depth[clear], ref_z[clear], rtol=1e-9)
+    hit = np.isfinite(zbuf)
+    np.testing.assert_array_equal(np.isfinite(depth), hit)
+    np.testing.assert_allclose(depth[hit], zbuf[hit], rtol=1e-9)
+
+
+def test_project_points_is_the_camera_s():
+    from tests.datasets.test_synthetic_render import CAMERAS
+
+    rng = np.random.default_rng(5)
+    for name, cam in CAMERAS.items():
+        lut_u, lut_v, scale, sig_max, _ = _lens(cam, "circle").kernel_tables
+        pts = rng.normal(0.0, 10.0, (3000, 3)) + [1.0, -2.0, 3.0]
+        grads = rng.normal(size=(3000, 3))
+        centre = np.array([1.0, -2.0, 3.0])
+        angle = 0.3
+        rot = np.array([[np.cos(angle), 0.0, np.sin(angle)], [0.0, 1.0, 0.0], [-np.sin(angle), 0.0, np.cos(angle)]])
+        uv, dist, front = np.zeros((3000, 2)), np.zeros(3000), np.zeros(3000, dtype=bool)
+        project_points(lut_u, lut_v, scale, sig_max, pts, grads, centre, rot, np.array([3.0, -1.0]), 1.5, uv, dist,
+                       front)
+        cam_pts = (pts - centre) @ rot  # world -> camera frame (rot is camera-to-world)
+        want = (cam.project(cam_pts) + 0.5) * 1.5 - 0.5 + [3.0, -1.0]
+        seen = np.isfinite(uv[:, 0])
+        assert seen.mean() > 0.2, name
+        # In the image the table is within 1e-2 px of the camera model (its cells are ~1 px).
+        inside = seen & (want[:, 0] > 0) & (want[:, 0] < 1.5 * cam.width) & (want[:, 1] > 0) & \
+            (want[:, 1] < 1.5 * cam.height)
+        assert inside.sum() > 200, name
+        assert np.abs(uv[inside] - want[inside]).max() < 1e-2, name
+        np.testing.assert_allclose(dist, np.linalg.norm(pts - centre, axis=1), rtol=1e-12)
+        np.testing.assert_array_equal(front, np.einsum("ij,ij->i", grads, pts - centre) < 0)
