@@ -251,41 +251,58 @@ def around(zbuf, width, height, qx, qy):
     return near, far, bil
 
 
+@nb.njit(**INLINE)
+def _edge_pair(t, valid, in_field, rays, fid, x, height, lift, out, r, c, rb, cb):
+    """edges.fold_edge_map's rule for the neighbours (r, c) and (rb, cb), into out."""
+    if not in_field[rb, cb]:
+        return
+    va, vb = valid[r, c], valid[rb, cb]
+    if not (va or vb):
+        return
+    ta = t[r, c] if va else np.inf
+    tb = t[rb, cb] if vb else np.inf
+    gap = abs(ta - tb)
+    # A jump needs gap > max(MIN_JUMP_MM, JUMP min(ta, tb) ang): below MIN_JUMP_MM (most
+    # neighbours) the angle between the rays (three loads each, a square root) is not needed.
+    jump = False
+    if gap > MIN_JUMP_MM:
+        ang = 0.0
+        for k in range(3):
+            dd = rays[r, c, k] - rays[rb, cb, k]
+            ang += dd * dd
+        ang = math.sqrt(ang)
+        if not math.isfinite(ang):
+            ang = 0.0
+        jump = gap > max(MIN_JUMP_MM, JUMP * min(ta, tb) * ang)
+    if jump:
+        ra, ca = (r, c) if ta <= tb else (rb, cb)
+        if valid[ra, ca] and height[ra, ca] >= MIN_FOLD_HEIGHT_MM and lift[ra, ca] >= MIN_FOLD_LIFT_MM:
+            out[ra, ca] = 1
+    elif va and vb and height[r, c] >= MIN_FOLD_HEIGHT_MM and height[rb, cb] >= MIN_FOLD_HEIGHT_MM \
+            and fid[r, c] == fid[rb, cb]:
+        xa, xb = x[r, c], x[rb, cb]
+        if (xa <= 0.0 and xb > 0.0) or (xa > 0.0 and xb <= 0.0):
+            if abs(xa) <= abs(xb):
+                out[r, c] = 1
+            else:
+                out[rb, cb] = 1
+
+
 @nb.njit(**JIT)
 def fold_edges(t, valid, in_field, rays, fid, x, height, lift, out):
-    """edges.fold_edge_map into out (H, W) uint8 (same arguments, same rule)."""
+    """edges.fold_edge_map into out (H, W) uint8 (same arguments, same rule): each pixel
+    against its neighbours below and to the right."""
     h, w = t.shape
+    t, valid, in_field, rays, fid = unmanaged(t), unmanaged(valid), unmanaged(in_field), unmanaged(rays), unmanaged(fid)
+    x, height, lift, out = unmanaged(x), unmanaged(height), unmanaged(lift), unmanaged(out)
     for r in range(h):
         for c in range(w):
-            for axis in range(2):
-                rb, cb = (r + 1, c) if axis == 0 else (r, c + 1)
-                if rb >= h or cb >= w or not (in_field[r, c] and in_field[rb, cb]):
-                    continue
-                va, vb = valid[r, c], valid[rb, cb]
-                if not (va or vb):
-                    continue
-                ta = t[r, c] if va else np.inf
-                tb = t[rb, cb] if vb else np.inf
-                ang = 0.0
-                for k in range(3):
-                    dd = rays[r, c, k] - rays[rb, cb, k]
-                    ang += dd * dd
-                ang = math.sqrt(ang)
-                if not math.isfinite(ang):
-                    ang = 0.0
-                jump = abs(ta - tb) > max(MIN_JUMP_MM, JUMP * min(ta, tb) * ang)
-                if jump:
-                    ra, ca = (r, c) if ta <= tb else (rb, cb)
-                    if valid[ra, ca] and height[ra, ca] >= MIN_FOLD_HEIGHT_MM and lift[ra, ca] >= MIN_FOLD_LIFT_MM:
-                        out[ra, ca] = 1
-                elif va and vb and height[r, c] >= MIN_FOLD_HEIGHT_MM and height[rb, cb] >= MIN_FOLD_HEIGHT_MM \
-                        and fid[r, c] == fid[rb, cb]:
-                    xa, xb = x[r, c], x[rb, cb]
-                    if (xa <= 0.0 and xb > 0.0) or (xa > 0.0 and xb <= 0.0):
-                        if abs(xa) <= abs(xb):
-                            out[r, c] = 1
-                        else:
-                            out[rb, cb] = 1
+            if not in_field[r, c]:
+                continue
+            if r + 1 < h:
+                _edge_pair(t, valid, in_field, rays, fid, x, height, lift, out, r, c, r + 1, c)
+            if c + 1 < w:
+                _edge_pair(t, valid, in_field, rays, fid, x, height, lift, out, r, c, r, c + 1)
 
 
 def gamma_table(gamma: float) -> np.ndarray:
@@ -333,23 +350,31 @@ def _gamma(x, table):
 def encode(linear, in_field, vignetting, exposure, table, noise, read, shot, out):
     """render._encode into out (H, W, 3) uint8: vignetting, exposure, gamma (through
     `gamma_table`'s tables), sensor noise (noise (H, W, 3) standard normals, or an empty
-    array for none), black outside the field."""
+    array for none), black outside the field.
+
+    Row by row in two loops: the gamma's table lookups, then the noise, rounding and
+    clipping, a loop without lookups or calls that the compiler vectorises (its square
+    roots four at a time; 2.75 -> 2.33 ms a 360x288 frame)."""
     h, w = in_field.shape
     table = unmanaged(table)
     # vig * exposure = exposure - fall * (du^2 + dv^2): no division per pixel.
     fall = exposure * vignetting / (0.25 * (w * w + h * h))
-    with_noise = noise.size > 0
     read2, shot2 = read * read, shot * shot
+    lin, rgb = linear.reshape(h, 3 * w), out.reshape(h, 3 * w)
+    noisy = noise.size > 0
+    normals = noise.reshape(h, 3 * w) if noisy else np.zeros((1, 3 * w))  # no noise: one row of 0
+    value = np.empty(3 * w)
     for r in range(h):
         dv = r - (h - 1) / 2.0
         for c in range(w):
-            if not in_field[r, c]:
-                out[r, c, 0] = out[r, c, 1] = out[r, c, 2] = 0
-                continue
             du = c - (w - 1) / 2.0
             gain = exposure - fall * (du * du + dv * dv)
             for k in range(3):
-                value = 255.0 * _gamma(linear[r, c, k] * gain, table)
-                if with_noise:
-                    value += math.sqrt(read2 + shot2 * value) * noise[r, c, k]
-                out[r, c, k] = np.uint8(min(max(np.rint(value), 0.0), 255.0))
+                value[3 * c + k] = 255.0 * _gamma(lin[r, 3 * c + k] * gain, table)
+        row = r if noisy else 0
+        for j in range(3 * w):
+            v = value[j] + math.sqrt(read2 + shot2 * value[j]) * normals[row, j]
+            rgb[r, j] = np.uint8(min(max(np.rint(v), 0.0), 255.0))
+        for c in range(w):
+            if not in_field[r, c]:
+                rgb[r, 3 * c] = rgb[r, 3 * c + 1] = rgb[r, 3 * c + 2] = 0
