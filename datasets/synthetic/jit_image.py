@@ -1,9 +1,10 @@
 """Image-space kernels of the fast renderer (fast.py), numba: projecting points through a
 lens's lookup table, rasterising the wall's mesh, fold edges and the display encoding.
 
-Each is a loop over points, triangles or pixels: `project` projects through fast_mesh._Lens's
-table (bilinear, error ~1e-3 px); `raster` finds the nearest triangle at each pixel centre (a
-tie in distance goes to the lower triangle index); `fold_edges` is edges.fold_edge_map (the
+Each is a loop over points, triangles or pixels: `project_points` projects through
+fast_mesh._Lens's table (bilinear, error ~1e-3 px; `to_chart` then `chart_to_pixel`);
+`raster` finds the nearest triangle at each pixel centre (a tie in distance goes to the lower
+triangle index), or only the nearest distance; `fold_edges` is edges.fold_edge_map (the
 same labels, tested equal) and `encode` render._encode (the gamma power through a table over
 the mantissa and one over the octave, both read off the value's bits: relative error < 1e-7,
 i.e. < 3e-5 of an 8-bit step).
@@ -166,23 +167,26 @@ def _triangle(uv, dist, tris, k, width, height):
 
 @nb.njit(**INLINE)
 def _box_depth(zbuf, lo_x, hi_x, lo_y, hi_y, width, a1, b1, c1, a2, b2, c2, ad, bd, cd):
-    """A triangle's distances into zbuf: every pixel of its bounding box in one loop, inside
-    or not by its three edge functions, kept by a min (no branch: a triangle of the occlusion
-    raster covers ~6 pixels over ~4 rows, and a branchy loop per row mispredicted its exits;
-    1.25x faster measured)."""
+    """A triangle's distances into zbuf: every pixel of its bounding box, row by row, inside
+    or not by its three edge functions, kept by a min. No branch in a row (a triangle of the
+    occlusion raster covers ~6 pixels over ~4 rows: branches on the edges' spans and on the
+    depth test mispredicted), and each row's terms hoisted (the flattened box loop spilled
+    them): 4.8 -> 3.6 ms a frame's 540x432 grid, measured, the same distances. With winners
+    to store too this loop is slower than the row spans."""
     a0, b0, c0 = -a1 - a2, -b1 - b2, 1.0 - c1 - c2
-    # l >= -|a| _SLACK: the centre within _SLACK px (along the row) of the edge's inside.
-    s0, s1, s2 = -abs(a0) * _SLACK, -abs(a1) * _SLACK, -abs(a2) * _SLACK
-    px, py = lo_x, lo_y
-    for _ in range((hi_x - lo_x + 1) * (hi_y - lo_y + 1)):
-        fx, fy = float(px), float(py)
-        inside = (a0 * fx + b0 * fy + c0 >= s0) & (a1 * fx + b1 * fy + c1 >= s1) & (a2 * fx + b2 * fy + c2 >= s2)
-        d = ad * fx + bd * fy + cd
-        q = py * width + px
-        zbuf[q] = min(zbuf[q], d if inside & (d > 0.0) else np.inf)
-        wrap = px == hi_x
-        px = lo_x if wrap else px + 1
-        py = py + 1 if wrap else py
+    # Inside: l >= -|a| _SLACK for all three, the centre within _SLACK px (along the row) of
+    # each edge's inside; the slack goes into the constant terms.
+    c0, c1, c2 = c0 + abs(a0) * _SLACK, c1 + abs(a1) * _SLACK, c2 + abs(a2) * _SLACK
+    for py in range(lo_y, hi_y + 1):
+        fy = float(py)
+        r0, r1, r2, rd = b0 * fy + c0, b1 * fy + c1, b2 * fy + c2, bd * fy + cd
+        row = py * width
+        fx = float(lo_x)
+        for px in range(lo_x, hi_x + 1):
+            inside = min(a0 * fx + r0, a1 * fx + r1, a2 * fx + r2) >= 0.0
+            d = ad * fx + rd
+            zbuf[row + px] = min(zbuf[row + px], d if inside & (d > 0.0) else np.inf)
+            fx += 1.0
 
 
 @nb.njit(**JIT)
