@@ -354,7 +354,7 @@ def _gamma(x, table):
 def encode(linear, in_field, vignetting, exposure, table, noise, read, shot, out):
     """render._encode into out (H, W, 3) uint8: vignetting, exposure, gamma (through
     `gamma_table`'s tables), sensor noise (noise (H, W, 3) standard normals, or an empty
-    array for none), black outside the field.
+    array for none), black outside the field. linear (H, W, 3), noise and out C-contiguous.
 
     Row by row in two loops: the gamma's table lookups, then the noise, rounding and
     clipping, a loop without lookups or calls that the compiler vectorises (its square

@@ -5,7 +5,8 @@ each, measured on the 2-core Zen 1 VM), as much as the display encoding. Here th
 distribution comes from the ziggurat method (Marsaglia & Tsang 2000, with numpy's layout: 256
 layers, 52-bit mantissas; exact N(0, 1), 99.3% of draws cost one 64-bit word, a multiply and a
 compare) on SplitMix64 (Steele, Lea & Flood 2014: one 64-bit word of state, passes BigCrush)
-seeded through its own mixing function, so any 64-bit seed starts a well-spread state. The
+seeded through its own mixing function, so any 64-bit seed starts a well-spread state: 1.3 ms
+a frame (4 ns a draw; the sign applied by a select, not a branch on a coin flip: 15 ns). The
 draws are not numpy's bits (the fast renderer is compared with the reference on clean renders),
 only the same distribution: tests/datasets/test_synthetic_kernels.py tests their moments, a
 Kolmogorov-Smirnov test against scipy.stats.norm, the tail and the independence of seeds.
