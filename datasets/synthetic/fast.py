@@ -1,7 +1,7 @@
 """The fast renderer of the procedural colon: the same image formation and ground truth as
 `render.render_frame` (the reference, kept for tests and benchmarks), found by rasterising the
 wall's parametric form and refining every pixel on the exact surface in compiled loops
-(numba kernels: jit_scene.py, jit_image.py, jit_pixels.py, jit_march.py).
+(numba kernels: jit_scene.py, jit_image.py, jit_pixels.py, jit_march.py, jit_noise.py).
 
 The wall is a parametric surface: the point of tube coordinates (s, phi) is
 
@@ -32,8 +32,9 @@ four steps:
    nearer than a point (or an outline next to it), f is sampled along the segment from that
    centre to the point, and a sample beyond the wall hides it (the reference's margin: the
    segment stops max(0.3 mm, 1%) short of the point). Fold edges by edges.py's rule, and
-   render._encode's vignetting, gamma and sensor noise (the same normal draws from
-   `np.random.default_rng(seed)`).
+   render._encode's vignetting, gamma and sensor noise (its Gaussian read and shot noise, the
+   normal draws from a ziggurat on SplitMix64 seeded with the frame's seed, jit_noise.py: the
+   same distribution as the reference's `np.random.default_rng(seed)`, not the same bits).
 
 Deterministic: the same arguments give byte-identical arrays; a frame rendered alone equals
 the same frame of a sequence. How it compares with the reference (tests/datasets/
@@ -57,6 +58,7 @@ from prism.datasets.synthetic.fast_mesh import _in_frame, _lens, _mesh, _plan
 from prism.datasets.synthetic.jit_image import encode, fold_edges, gamma_table, project_points, raster
 from prism.datasets.synthetic.jit_march import march_tables, settle
 from prism.datasets.synthetic.jit_mesh import camera_tube
+from prism.datasets.synthetic.jit_noise import standard_normals
 from prism.datasets.synthetic.jit_pixels import occluded, shade_pixels, trace_pixels
 from prism.datasets.synthetic.jit_scene import scene_tables, texture_tables
 from prism.datasets.synthetic.path import CameraPath
@@ -98,20 +100,20 @@ def _scratch(name: str, shape: tuple, dtype=np.float64, fill=None) -> np.ndarray
 
 def _draw(lut, verts, grads, tris, use_tri, centre, rot, width, height, shift=(0.0, 0.0), zoom=1.0,
           depth_only=False):
-    """Rasterise the triangles `use_tri` of the mesh seen from `centre` on a (height, width)
-    grid of the image's pixels x zoom + shift: (zbuf, win, bary) (win and bary empty when
-    `depth_only`), scratch arrays (`_scratch`) valid until the next frame's."""
+    """Rasterise the triangles `use_tri` of the mesh seen from `centre` that have a vertex
+    facing it (grads . (vertex - centre) < 0) on a (height, width) grid of the image's pixels
+    x zoom + shift: (zbuf, win, bary) (win and bary empty when `depth_only`), scratch arrays
+    (`_scratch`) valid until the next frame's."""
     uv = _scratch("uv", (len(verts), 2))
     dist = _scratch("dist", (len(verts),))
-    project_points(*lut, verts, centre, rot, np.asarray(shift, dtype=np.float64), float(zoom), uv, dist)
-    front = np.einsum("ij,ij->i", grads, verts - centre) < 0
-    use = use_tri & (front[tris[:, 0]] | front[tris[:, 1]] | front[tris[:, 2]])
+    front = _scratch("front", (len(verts),), np.bool_)
+    project_points(*lut, verts, grads, centre, rot, np.asarray(shift, dtype=np.float64), float(zoom), uv, dist, front)
     pass_ = "occlusion" if depth_only else "frame"
     zbuf = _scratch("zbuf " + pass_, (width * height,), fill=np.inf)
     n = 0 if depth_only else width * height
     win = _scratch("win", (n,), np.int64, fill=-1)
     bary = _scratch("bary", (n, 2), fill=0.0)
-    raster(uv, dist, tris, use, width, height, zbuf, win, bary)
+    raster(uv, dist, front, tris, use_tri, width, height, zbuf, win, bary)
     return zbuf, win, bary
 
 
@@ -199,8 +201,9 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
         occlusion[pix[hp[hidden]]] = 255
     rgb = np.zeros((height, width, 3), dtype=np.uint8)
     noise = np.zeros((0, 0, 0))
-    if options.noise:  # the same draws as default_rng(seed).standard_normal((height, width, 3))
-        noise = np.random.default_rng(seed).standard_normal(out=_scratch("noise", (height, width, 3)))
+    if options.noise:  # standard normals from the seed (jit_noise: not default_rng's bits, 6x faster)
+        noise = _scratch("noise", (height, width, 3))
+        standard_normals(np.uint64(seed), noise)
     encode(linear.reshape(height, width, 3), ok, float(options.vignetting), float(options.exposure),
            gamma_table(options.gamma), noise, float(options.read_noise),
            float(options.shot_noise), rgb)
