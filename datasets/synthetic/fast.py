@@ -112,7 +112,7 @@ def _draw(lut, verts, grads, tris, use_tri, centre, rot, width, height, shift=(0
     zbuf = _scratch("zbuf " + pass_, (width * height,), fill=np.inf)
     n = 0 if depth_only else width * height
     win = _scratch("win", (n,), np.int64, fill=-1)
-    bary = _scratch("bary", (n, 2), fill=0.0)
+    bary = _scratch("bary", (n, 2))  # read only where win has a triangle, which raster writes
     raster(uv, dist, front, tris, use_tri, width, height, zbuf, win, bary)
     return zbuf, win, bary
 
