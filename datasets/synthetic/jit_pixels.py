@@ -35,6 +35,11 @@ from prism.datasets.synthetic.jit_scene import (
     evaluate,
     fold_info,
     gradient,
+    less_folds,
+    less_polyp,
+    newton_s,
+    tri_radius,
+    tube,
     unmanaged,
     unmanaged_scene,
     unmanaged_texture,
@@ -43,6 +48,7 @@ from prism.datasets.synthetic.jit_scene import (
 NEWTON_ERR_MM = 1e-3  # bound on the depth error a settled ray is left with
 KAPPA_MAX = 2.0  # 1/mm, the largest curvature of the wall (fold crests: (2/3) h / w^2 < 2)
 NEWTON_ITERS = 6
+TRACE_BLOCK = 64  # pixels a block of trace_pixels' loops
 OCC_BEFORE_MM = 1.0  # the window around the nearest wall seen (points by an occluder's outline)
 OCC_AFTER_MM = 3.0
 OCC_STEP_MM = 0.1
@@ -88,6 +94,103 @@ def _shade_at(folds, fold_next, tex, rot, d, rz, t, s, c, sn, i, nx, ny, nz, q, 
     out64[0, q], out64[1, q], out64[2, q], out64[3, q] = t, fx, fh, fl
 
 
+@nb.njit(**INLINE)
+def _f_lanes(cl, folds, fold_next, polyps, polyp_near, geo, n, pl, sl, iters, ti, ev):
+    """jit_scene.evaluate at n points at once: points pl (n, 3) mm, arc lengths sl (n,) mm
+    (updated: `iters` Newton steps on s). Writes ti (n,) the table index of s and ev (n, 10)
+    f, rho, cos phi, sin phi, the table fraction u, r_s, r_phi, q (3) (evaluate's values).
+
+    A loop over the points for each part of f, each writing the next one's inputs: f at one
+    point is a long chain of dependent operations, and short loops of independent
+    iterations let the processor overlap several points (15.3 ms a 360x288 frame of
+    trace_pixels with f in one loop a point, 12.3 with these, measured)."""
+    for j in range(n):
+        sl[j] = newton_s(cl, geo, pl[j, 0], pl[j, 1], pl[j, 2], sl[j], iters)
+    for j in range(n):
+        i, u, rho, c, sn, qx, qy, qz = tube(cl, geo, pl[j, 0], pl[j, 1], pl[j, 2], sl[j])
+        ti[j] = i
+        ev[j, 1], ev[j, 2], ev[j, 3], ev[j, 4] = rho, c, sn, u
+        ev[j, 7], ev[j, 8], ev[j, 9] = qx, qy, qz
+    for j in range(n):
+        ev[j, 0], ev[j, 5], ev[j, 6] = tri_radius(cl, geo, ev[j, 2], ev[j, 3], ti[j], ev[j, 4])
+    for j in range(n):
+        ev[j, 0], ev[j, 5], ev[j, 6] = less_folds(folds, fold_next, sl[j], ev[j, 2], ev[j, 3], ti[j], ev[j, 0],
+                                                  ev[j, 5], ev[j, 6])
+    for j in range(n):
+        r, r_s, r_p = less_polyp(polyps, polyp_near, sl[j], ev[j, 2], ev[j, 3], ti[j], ev[j, 0], ev[j, 5], ev[j, 6])
+        ev[j, 0], ev[j, 5], ev[j, 6] = r - ev[j, 1], r_s, r_p
+
+
+@nb.njit(**INLINE)
+def _gradient_lanes(cl, geo, n, sl, ti, ev, gr):
+    """jit_scene.gradient of the n points of `_f_lanes` (its sl, ti, ev) into gr (n, 3)."""
+    for j in range(n):
+        e = (ev[j, 0], sl[j], ev[j, 1], ev[j, 2], ev[j, 3], ti[j], ev[j, 4], ev[j, 5], ev[j, 6], ev[j, 7], ev[j, 8],
+             ev[j, 9])
+        gr[j, 0], gr[j, 1], gr[j, 2] = gradient(cl, geo, e)
+
+
+@nb.njit(**INLINE)
+def _seed_lanes(r, rv, pix, zb, wn, by, tr, sv, cap, max_depth, first, last, t, s, status, lane, tl, t0, sl, dl):
+    """The mesh's seeds of rays first..last-1 (trace_pixels' arguments): t, s and status 2
+    where there is one (else status 0 or 4), and those rays as lanes: their index lane, the
+    seed's distance tl and t0 (mm) and arc length sl (mm), the world direction dl (n, 3).
+    Returns their number n."""
+    n = 0
+    for k in range(first, last):
+        q = pix[k]
+        rz = rv[k, 2]
+        tri = wn[q]
+        if tri < 0 or cap[tri]:
+            # No triangle, or the far cap: nothing nearer than the mesh's end unless it is
+            # nearer than the depth cap.
+            status[k] = 4 if tri < 0 or zb[q] * rz < max_depth else 0
+            continue
+        for j in range(3):
+            dl[n, j] = r[j, 0] * rv[k, 0] + r[j, 1] * rv[k, 1] + r[j, 2] * rv[k, 2]
+        l1, l2 = by[q, 0], by[q, 1]
+        tk = zb[q]
+        sk = (1.0 - l1 - l2) * sv[tr[tri, 0]] + l1 * sv[tr[tri, 1]] + l2 * sv[tr[tri, 2]]
+        t[k], s[k] = tk, sk
+        status[k] = 2
+        lane[n], tl[n], t0[n], sl[n] = k, tk, tk, sk
+        n += 1
+    return n
+
+
+@nb.njit(**INLINE)
+def _step_lanes(n, lane, tl, t0, sl, dl, ti, ev, gr, rv, max_depth, t, s, state, status):
+    """Newton's step on t for the n lanes of `_seed_lanes` from f (`_f_lanes`' ti, ev) and
+    its gradient gr (n, 3): a settled ray's t, s, state and status (0 or 1) are written, a
+    grazing or lost one is left (status 2), the others stay as lanes, moved to the front
+    with their new tl and sl. Returns their number."""
+    n_next = 0
+    for j in range(n):
+        k = lane[j]
+        gx, gy, gz = gr[j, 0], gr[j, 1], gr[j, 2]
+        slope = gx * dl[j, 0] + gy * dl[j, 1] + gz * dl[j, 2]
+        gn = math.sqrt(gx * gx + gy * gy + gz * gz)
+        if not slope < -1e-3 * gn:  # grazing or facing away: Newton is ill-conditioned
+            continue
+        step = ev[j, 0] / slope
+        tk = tl[j] - step
+        if not (math.isfinite(tk) and abs(tk - t0[j]) <= 1.0 and tk > 0.0):
+            continue
+        if step * step * KAPPA_MAX <= 2.0 * NEWTON_ERR_MM * (-slope / gn):
+            status[k] = 0
+            if tk <= max_depth / rv[k, 2]:
+                status[k] = 1
+                t[k], s[k] = tk, sl[j]
+                state[k, 0], state[k, 1], state[k, 2] = ev[j, 2], ev[j, 3], ti[j]
+                state[k, 3], state[k, 4], state[k, 5] = gx / gn, gy / gn, gz / gn
+            continue
+        lane[n_next], tl[n_next], t0[n_next], sl[n_next] = k, tk, t0[j], sl[j]
+        for a in range(3):
+            dl[n_next, a] = dl[j, a]
+        n_next += 1
+    return n_next
+
+
 @nb.njit(**JIT)
 def trace_pixels(tabs, origin, rot, rays, pix, zbuf, win, bary, tris, svals, is_cap, max_depth, t, s, state, status):
     """Seed and refine every pixel of the field (module doc).
@@ -101,50 +204,31 @@ def trace_pixels(tabs, origin, rot, rays, pix, zbuf, win, bary, tris, svals, is_
     hit; 0 no wall within the depth cap; 2 Newton's method failed near a seed; 4 no triangle
     or a cap nearer than the depth cap (no seed); and for hits state (m, 6): cos phi, sin phi,
     the table index of s, the unit normal (world), for `shade_pixels`.
+
+    Pixels go by blocks of TRACE_BLOCK: a Newton step is taken for all the block's unsettled
+    rays at once, by loops over them (`_f_lanes`).
     """
     cl, folds, fold_next, polyps, polyp_near, geo = unmanaged_scene(tabs)
     o, r, rv = unmanaged(origin), unmanaged(rot), unmanaged(rays)
     zb, wn, by, tr, sv, cap = unmanaged(zbuf), unmanaged(win), unmanaged(bary), unmanaged(tris), unmanaged(svals), \
         unmanaged(is_cap)
-    d = np.empty(3)
-    for k in range(rv.shape[0]):
-        q = pix[k]
-        rz = rv[k, 2]
-        for j in range(3):
-            d[j] = r[j, 0] * rv[k, 0] + r[j, 1] * rv[k, 1] + r[j, 2] * rv[k, 2]
-        tri = wn[q]
-        if tri < 0 or cap[tri]:
-            # No triangle, or the far cap: nothing nearer than the mesh's end unless it is
-            # nearer than the depth cap.
-            status[k] = 4 if tri < 0 or zb[q] * rz < max_depth else 0
-            continue
-        l1, l2 = by[q, 0], by[q, 1]
-        tk = zb[q]
-        sk = (1.0 - l1 - l2) * sv[tr[tri, 0]] + l1 * sv[tr[tri, 1]] + l2 * sv[tr[tri, 2]]
-        t[k], s[k] = tk, sk
-        t0 = tk
-        status[k] = 2
-        for it in range(NEWTON_ITERS):
-            e = evaluate(cl, folds, fold_next, polyps, polyp_near, geo, o[0] + tk * d[0], o[1] + tk * d[1],
-                         o[2] + tk * d[2], sk, 1)  # the seed's s is exact at the vertices
-            sk = e[1]
-            gx, gy, gz = gradient(cl, geo, e)
-            slope = gx * d[0] + gy * d[1] + gz * d[2]
-            gn = math.sqrt(gx * gx + gy * gy + gz * gz)
-            if not slope < -1e-3 * gn:  # grazing or facing away: Newton is ill-conditioned
-                break
-            step = e[0] / slope
-            tk -= step
-            if not (math.isfinite(tk) and abs(tk - t0) <= 1.0 and tk > 0.0):
-                break
-            if step * step * KAPPA_MAX <= 2.0 * NEWTON_ERR_MM * (-slope / gn):
-                status[k] = 0
-                if tk <= max_depth / rz:
-                    status[k] = 1
-                    t[k], s[k] = tk, sk
-                    state[k, 0], state[k, 1], state[k, 2] = e[3], e[4], e[5]
-                    state[k, 3], state[k, 4], state[k, 5] = gx / gn, gy / gn, gz / gn
-                break
+    nb_ = TRACE_BLOCK
+    lane, ti = np.empty(nb_, dtype=np.int64), np.empty(nb_, dtype=np.int64)
+    tl, t0, sl, dl, pl = np.empty(nb_), np.empty(nb_), np.empty(nb_), np.empty((nb_, 3)), np.empty((nb_, 3))
+    ev = np.empty((nb_, 10))  # f, rho, cos, sin, u, r_s, r_phi, q (3)
+    gr = np.empty((nb_, 3))  # grad f
+    m = rv.shape[0]
+    for first in range(0, m, nb_):
+        n = _seed_lanes(r, rv, pix, zb, wn, by, tr, sv, cap, max_depth, first, min(first + nb_, m), t, s, status, lane,
+                        tl, t0, sl, dl)
+        for _ in range(NEWTON_ITERS):
+            for j in range(n):
+                for a in range(3):
+                    pl[j, a] = o[a] + tl[j] * dl[j, a]
+            # the seed's s is exact at the vertices: one step on s
+            _f_lanes(cl, folds, fold_next, polyps, polyp_near, geo, n, pl, sl, 1, ti, ev)
+            _gradient_lanes(cl, geo, n, sl, ti, ev, gr)
+            n = _step_lanes(n, lane, tl, t0, sl, dl, ti, ev, gr, rv, max_depth, t, s, state, status)
 
 
 @nb.njit(**JIT)

@@ -168,8 +168,9 @@ def _fold(folds, k, s, c, sn):
 
 
 @nb.njit(**INLINE)
-def radius(cl, folds, fold_next, polyps, polyp_near, geo, s, c, sn, i, u):
-    """r(s, phi) and its partial derivatives r_s, r_phi (mm, mm/mm, mm/rad) from cos, sin of phi."""
+def tri_radius(cl, geo, c, sn, i, u):
+    """The tube's radius with its three-lobed section, before folds and polyps: r, r_s, r_phi
+    at phi (as cos, sin) of the table index i and fraction u (see `radius`)."""
     inv_ds = geo[2]
     c3 = c * (4.0 * c * c - 3.0)
     s3 = sn * (3.0 - 4.0 * sn * sn)
@@ -180,6 +181,12 @@ def radius(cl, folds, fold_next, polyps, polyp_near, geo, s, c, sn, i, u):
     r = rr * tri
     r_s = cl[i, 25] * inv_ds * tri + rr * (cl[i, 27] * inv_ds * c3 + cl[i, 29] * inv_ds * s3)
     r_p = 3.0 * rr * (a3s * c3 - a3c * s3)
+    return r, r_s, r_p
+
+
+@nb.njit(**INLINE)
+def less_folds(folds, fold_next, s, c, sn, i, r, r_s, r_p):
+    """(r, r_s, r_phi) less the two folds around table index i at (s, phi) (see `radius`)."""
     j = fold_next[i]
     for k in range(j - 1, j + 1):
         a, x = _fold(folds, k, s, c, sn)
@@ -193,6 +200,12 @@ def radius(cl, folds, fold_next, polyps, polyp_near, geo, s, c, sn, i, u):
         denv = 6.0 * a * (1.0 - a) * folds[k, 6] * (c * folds[k, 4] - sn * folds[k, 3])
         r_s -= h * env * dp * inv_w
         r_p -= h * (denv * y * y * y - env * dp * (c * folds[k, 7] + sn * folds[k, 8]) * inv_w)
+    return r, r_s, r_p
+
+
+@nb.njit(**INLINE)
+def less_polyp(polyps, polyp_near, s, c, sn, i, r, r_s, r_p):
+    """(r, r_s, r_phi) less the polyp nearest table index i at (s, phi) (see `radius`)."""
     p = polyp_near[i]
     ds = s - polyps[p, 0]
     rp2 = polyps[p, 5] * polyps[p, 5]
@@ -207,14 +220,18 @@ def radius(cl, folds, fold_next, polyps, polyp_near, geo, s, c, sn, i, u):
 
 
 @nb.njit(**INLINE)
-def evaluate(cl, folds, fold_next, polyps, polyp_near, geo, px, py, pz, s, iters):
-    """f at p (mm) after `iters` Newton steps on s from s, with what the gradient needs.
+def radius(cl, folds, fold_next, polyps, polyp_near, geo, s, c, sn, i, u):
+    """r(s, phi) and its partial derivatives r_s, r_phi (mm, mm/mm, mm/rad) from cos, sin of phi."""
+    r, r_s, r_p = tri_radius(cl, geo, c, sn, i, u)
+    r, r_s, r_p = less_folds(folds, fold_next, s, c, sn, i, r, r_s, r_p)
+    return less_polyp(polyps, polyp_near, s, c, sn, i, r, r_s, r_p)
 
-    Returns (f, s, rho, cos, sin, i, u, r_s, r_phi, qx, qy, qz): f mm, the tube coordinates
-    (s, rho mm, phi as cos and sin), the table index and fraction of s, r's partial
-    derivatives and q = p - c(s) (world, mm).
-    """
-    s = newton_s(cl, geo, px, py, pz, s, iters)
+
+@nb.njit(**INLINE)
+def tube(cl, geo, px, py, pz, s):
+    """p's offset from the centreline point at arc length s and its polar coordinates in the
+    (N, B) plane there: (i, u, rho, cos, sin, qx, qy, qz), i and u the table index and fraction
+    of s, rho mm, phi as cos and sin, q = p - c(s) (world, mm)."""
     i, u = index(s, geo)
     qx = px - (cl[i, 0] + u * cl[i, 3])
     qy = py - (cl[i, 1] + u * cl[i, 4])
@@ -227,6 +244,19 @@ def evaluate(cl, folds, fold_next, polyps, polyp_near, geo, px, py, pz, s, iters
         c, sn = xn * inv, yb * inv
     else:
         c, sn = 1.0, 0.0
+    return i, u, rho, c, sn, qx, qy, qz
+
+
+@nb.njit(**INLINE)
+def evaluate(cl, folds, fold_next, polyps, polyp_near, geo, px, py, pz, s, iters):
+    """f at p (mm) after `iters` Newton steps on s from s, with what the gradient needs.
+
+    Returns (f, s, rho, cos, sin, i, u, r_s, r_phi, qx, qy, qz): f mm, the tube coordinates
+    (s, rho mm, phi as cos and sin), the table index and fraction of s, r's partial
+    derivatives and q = p - c(s) (world, mm).
+    """
+    s = newton_s(cl, geo, px, py, pz, s, iters)
+    i, u, rho, c, sn, qx, qy, qz = tube(cl, geo, px, py, pz, s)
     r, r_s, r_p = radius(cl, folds, fold_next, polyps, polyp_near, geo, s, c, sn, i, u)
     return r - rho, s, rho, c, sn, i, u, r_s, r_p, qx, qy, qz
 
