@@ -193,7 +193,7 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
         zb2, _, _ = _draw(lut, verts, grads, tris, ~is_cap, also, rot, gw, gh, shift=(mx, my), zoom=zoom,
                             depth_only=True)
         hidden = np.zeros(hp.size, dtype=np.bool_)
-        occluded(tabs, *lut, zb2, gw, gh, np.array([mx, my], dtype=np.float64), zoom, np.ascontiguousarray(also),
+        occluded(tabs, march_tables(scene), *lut, zb2, gw, gh, np.array([mx, my], dtype=np.float64), zoom, np.ascontiguousarray(also),
                  origin, rot, rays, t_hit, s_hit, hp, hidden)
         occlusion[pix[hp[hidden]]] = 255
     rgb = np.zeros((height, width, 3), dtype=np.uint8)

@@ -46,8 +46,9 @@ def march_tables(scene: ColonScene) -> tuple:
 
 
 @nb.njit(**INLINE)
-def _free_step(bounds, params, i, rho, f, t):
-    """trace._free_radius (the free ball's radius at a point), at least the smallest step."""
+def free_radius(bounds, params, i, rho, f):
+    """trace._free_radius: the radius (mm) of a ball around a point that holds no wall, from
+    `march_tables`' bounds and params, the table index i of the point's s, its rho and f."""
     gamma = params[6]
     ball = -np.inf
     for k in range(6):
@@ -55,7 +56,13 @@ def _free_step(bounds, params, i, rho, f, t):
     rho_lo = max(0.75 * rho, 1e-3)
     lip = math.sqrt(1.0 + (bounds[i, 6] / gamma) ** 2 + (bounds[i, 7] / rho_lo) ** 2)
     local = min(f / lip, 0.25 * rho, gamma * params[7])
-    return max(_SAFETY * max(ball, local), MIN_STEP_MM + MIN_STEP_PER_MM * t)
+    return _SAFETY * max(ball, local)
+
+
+@nb.njit(**INLINE)
+def _free_step(bounds, params, i, rho, f, t):
+    """`free_radius`, at least the smallest step."""
+    return max(free_radius(bounds, params, i, rho, f), MIN_STEP_MM + MIN_STEP_PER_MM * t)
 
 
 @nb.njit(**JIT)

@@ -14,7 +14,8 @@ surface with its shading and ground truth, and the occlusion test.
   jit_march.settle.
 - `shade_pixels`: the shading of every hit, in a pass of its own.
 - `occluded`: whether the wall hides a point from another centre (f sampled every
-  `OCC_STEP_MM` along the segment around the nearest wall the mesh shows there).
+  `OCC_STEP_MM` along the segment around the nearest wall the mesh shows there, less the
+  samples inside the ball free of wall around the last one).
 
 Shading (`_shade_at`) is render._light's image formation, the z-depth and the fold
 coordinates (scene._fold_info).
@@ -28,6 +29,7 @@ import numba as nb
 import numpy as np
 
 from prism.datasets.synthetic.jit_image import around, chart_to_pixel
+from prism.datasets.synthetic.jit_march import free_radius
 from prism.datasets.synthetic.jit_scene import (
     INLINE,
     JIT,
@@ -52,6 +54,7 @@ TRACE_BLOCK = 64  # pixels a block of trace_pixels' loops
 OCC_BEFORE_MM = 1.0  # the window around the nearest wall seen (points by an occluder's outline)
 OCC_AFTER_MM = 3.0
 OCC_STEP_MM = 0.1
+OCC_BLOCK = 64  # walks a block of occluded's loops
 
 
 @nb.njit(**INLINE)
@@ -269,7 +272,7 @@ def _from_centre(origin, centre, rot, rays, t, i):
 
 
 @nb.njit(**JIT)
-def occluded(tabs, lut_u, lut_v, scale, sig_max, zbuf, grid_w, grid_h, shift, zoom, centre, origin, rot,
+def occluded(tabs, march, lut_u, lut_v, scale, sig_max, zbuf, grid_w, grid_h, shift, zoom, centre, origin, rot,
              rays, t, s, idx, hidden):
     """hidden[j] = the wall hides the hit of ray idx[j] from `centre`: the point origin + t[i]
     R rays[i] (i = idx[j]; rays (m, 3) camera frame, unit; t, s (m,) its distance and arc
@@ -280,13 +283,13 @@ def occluded(tabs, lut_u, lut_v, scale, sig_max, zbuf, grid_w, grid_h, shift, zo
     lens's table lut_u, lut_v, scale, sig_max). A point is looked at when the wall seen at its
     projection is nearer than `reach` (its distance less max(0.3 mm, 1%), the reference's
     margin, render._hidden_from), or when the four grid distances around it jump (an outline)
-    with a nearer one; f is then sampled along the segment (module doc).
+    with a nearer one; f is then sampled along the segment (module doc; march:
+    jit_march.march_tables, for the free balls).
     """
     cl, folds, fold_next, polyps, polyp_near, geo = unmanaged_scene(tabs)
     lu, lv, zb, r = unmanaged(lut_u), unmanaged(lut_v), unmanaged(zbuf), unmanaged(rot)
+    bd, pr = unmanaged(march[0]), unmanaged(march[1])
     o, c, rv, tv = unmanaged(origin), unmanaged(centre), unmanaged(rays), unmanaged(t)
-    n_steps = int(math.ceil((OCC_BEFORE_MM + OCC_AFTER_MM) / OCC_STEP_MM)) + 1
-    cx, cy, cz = centre[0], centre[1], centre[2]
     m = idx.shape[0]
     # Three passes (loop fission): the points in the next camera's frame and their chart
     # coordinates, a loop without branches that the compiler turns into SIMD code; the
@@ -317,22 +320,62 @@ def occluded(tabs, lut_u, lut_v, scale, sig_max, zbuf, grid_w, grid_h, shift, zo
         if mid < reach or (jump and near < reach):
             walk[n_walk], walk_near[n_walk] = k, near
             n_walk += 1
-    for w in range(n_walk):
-        k, near = walk[w], walk_near[w]
-        i, d = idx[k], dist[k]
-        reach = d - max(0.3, 0.01 * d)
-        wx, wy, wz = _from_centre(o, c, r, rv, tv, i)
-        dx, dy, dz = wx / d, wy / d, wz / d
-        start = max(near - OCC_BEFORE_MM, 0.0)
-        stop = min(near + OCC_AFTER_MM, reach)
-        sk = s[i]  # the window ends within a few mm of the point: a close start
-        for j in range(n_steps):
-            tj = min(start + j * OCC_STEP_MM, stop)
-            e = evaluate(cl, folds, fold_next, polyps, polyp_near, geo, cx + tj * dx, cy + tj * dy, cz + tj * dz,
-                         sk, 4 if j == 0 else 2)
-            sk = e[1]
-            if e[0] <= 0.0:
-                hidden[k] = True
-                break
-            if tj >= stop:  # the window ends at the point's reach: the samples left repeat this one
-                break
+    lanes = (np.empty(OCC_BLOCK, dtype=np.int64), np.empty(OCC_BLOCK, dtype=np.int64),
+             np.empty(OCC_BLOCK, dtype=np.int64), np.empty(OCC_BLOCK), np.empty(OCC_BLOCK), np.empty(OCC_BLOCK),
+             np.empty(OCC_BLOCK), np.empty((OCC_BLOCK, 3)), np.empty((OCC_BLOCK, 3)), np.empty((OCC_BLOCK, 10)))
+    for first in range(0, n_walk, OCC_BLOCK):
+        n = 0
+        for w in range(first, min(first + OCC_BLOCK, n_walk)):
+            k, near = walk[w], walk_near[w]
+            i, d = idx[k], dist[k]
+            reach = d - max(0.3, 0.01 * d)
+            wx, wy, wz = _from_centre(o, c, r, rv, tv, i)
+            # the window ends within a few mm of the point: its s is a close start
+            _add_walk(lanes, n, k, wx / d, wy / d, wz / d, max(near - OCC_BEFORE_MM, 0.0),
+                      min(near + OCC_AFTER_MM, reach), s[i])
+            n += 1
+        _walk_lanes(cl, folds, fold_next, polyps, polyp_near, geo, bd, pr, c, n, lanes, hidden)
+
+
+@nb.njit(**INLINE)
+def _add_walk(lanes, n, k, dx, dy, dz, t_lo, t_hi, s):
+    """Lane n of `_walk_lanes`: point k's walk along the unit direction (dx, dy, dz) from the
+    next centre, over [t_lo, t_hi] mm, from arc length s (mm)."""
+    lane, jl, ti, tlo, thi, tl, sl, dl, pl, ev = lanes
+    lane[n], jl[n], tlo[n], thi[n], tl[n], sl[n] = k, 0, t_lo, t_hi, t_lo, s
+    dl[n, 0], dl[n, 1], dl[n, 2] = dx, dy, dz
+
+
+@nb.njit(**INLINE)
+def _walk_lanes(cl, folds, fold_next, polyps, polyp_near, geo, bd, pr, centre, n, lanes, hidden):
+    """The n walks of `lanes` (`_add_walk`) side by side, a sample of each at a time (see
+    _f_lanes): hidden[k] where a sample has f <= 0.
+
+    The samples are the reference's, every OCC_STEP_MM from t_lo and t_hi last, but those
+    within the ball free of wall around the last one (jit_march.free_radius, the reference
+    march's) are passed over: they would not hide the point (a third of the samples, with the
+    same verdicts on every point of 8 frames)."""
+    lane, jl, ti, t_lo, t_hi, tl, sl, dl, pl, ev = lanes
+    iters = 4
+    while n > 0:
+        for a in range(n):
+            for b in range(3):
+                pl[a, b] = centre[b] + tl[a] * dl[a, b]
+        _f_lanes(cl, folds, fold_next, polyps, polyp_near, geo, n, pl, sl, iters, ti, ev)
+        iters = 2
+        n_next = 0
+        for a in range(n):
+            if ev[a, 0] <= 0.0:
+                hidden[lane[a]] = True
+                continue
+            free = tl[a] + free_radius(bd, pr, ti[a], ev[a, 1], ev[a, 0])
+            j = max(jl[a] + 1, int(math.ceil((free - t_lo[a]) * (1.0 / OCC_STEP_MM))))
+            if t_lo[a] + j * OCC_STEP_MM < free:  # rounding
+                j += 1
+            tj = min(t_lo[a] + j * OCC_STEP_MM, t_hi[a])
+            if tl[a] >= t_hi[a] or tj < free:  # the window ends at the point's reach
+                continue
+            _add_walk(lanes, n_next, lane[a], dl[a, 0], dl[a, 1], dl[a, 2], t_lo[a], t_hi[a], sl[a])
+            jl[n_next], tl[n_next] = j, tj
+            n_next += 1
+        n = n_next
