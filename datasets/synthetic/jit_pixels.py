@@ -292,28 +292,38 @@ def occluded(tabs, march, lut_u, lut_v, scale, sig_max, zbuf, grid_w, grid_h, sh
     o, c, rv, tv = unmanaged(origin), unmanaged(centre), unmanaged(rays), unmanaged(t)
     m = idx.shape[0]
     # Three passes (loop fission): the points in the next camera's frame and their chart
-    # coordinates, a loop without branches that the compiler turns into SIMD code; the
-    # table lookups that pick the few points worth a walk; the walks. (One fused loop was a
-    # long serial chain a point: 5.1 ms a 360x288 frame against 4.0 ms.)
-    gx, gy, dist = np.empty(m), np.empty(m), np.empty(m)
+    # coordinates, a loop without branches over every ray (not just idx: contiguous loads)
+    # that the compiler turns into SIMD code (through idx it did not: 7.5 ms a 360x288 frame
+    # against 7.1); the table lookups that pick the few points worth a walk; the walks. (One
+    # fused loop was a long serial chain a point: 5.1 ms a 360x288 frame against 4.0 ms.)
+    n_all = tv.shape[0]
+    gx, gy, dist = np.empty(n_all), np.empty(n_all), np.empty(n_all)
     half = sig_max * scale
-    for k in range(m):
-        wx, wy, wz = _from_centre(o, c, r, rv, tv, idx[k])
+    ox, oy, oz = o[0] - c[0], o[1] - c[1], o[2] - c[2]
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r[0, 0], r[0, 1], r[0, 2], r[1, 0], r[1, 1], r[1, 2], r[2, 0], \
+        r[2, 1], r[2, 2]
+    for i in range(n_all):
+        ax, ay, az = rv[i, 0], rv[i, 1], rv[i, 2]
+        ti = tv[i]
+        wx = ox + ti * (r00 * ax + r01 * ay + r02 * az)
+        wy = oy + ti * (r10 * ax + r11 * ay + r12 * az)
+        wz = oz + ti * (r20 * ax + r21 * ay + r22 * az)
         d = math.sqrt(wx * wx + wy * wy + wz * wz)
-        x = wx * r[0, 0] + wy * r[1, 0] + wz * r[2, 0]
-        y = wx * r[0, 1] + wy * r[1, 1] + wz * r[2, 1]
-        z = wx * r[0, 2] + wy * r[1, 2] + wz * r[2, 2]
+        x = wx * r00 + wy * r10 + wz * r20
+        y = wx * r01 + wy * r11 + wz * r21
+        z = wx * r02 + wy * r12 + wz * r22
         inv = scale / (d + z)  # the chart (project): |(x, y, z)| = d; den <= 0 gives inf or NaN
-        gx[k], gy[k], dist[k] = x * inv + half, y * inv + half, d
+        gx[i], gy[i], dist[i] = x * inv + half, y * inv + half, d
     walk, walk_near = np.empty(m, dtype=np.int64), np.empty(m)
     n_walk = 0
     for k in range(m):
         hidden[k] = False
-        d = dist[k]
+        i = idx[k]
+        d = dist[i]
         reach = d - max(0.3, 0.01 * d)
         if not reach > 0.0:
             continue
-        u, v = chart_to_pixel(lu, lv, gx[k], gy[k])
+        u, v = chart_to_pixel(lu, lv, gx[i], gy[i])
         near, far, mid = around(zb, grid_w, grid_h, (u + 0.5) * zoom - 0.5 + shift[0],
                                 (v + 0.5) * zoom - 0.5 + shift[1])
         jump = far - near > max(1.0, 0.05 * d)  # False where no wall is seen at all (inf - inf)
@@ -327,7 +337,8 @@ def occluded(tabs, march, lut_u, lut_v, scale, sig_max, zbuf, grid_w, grid_h, sh
         n = 0
         for w in range(first, min(first + OCC_BLOCK, n_walk)):
             k, near = walk[w], walk_near[w]
-            i, d = idx[k], dist[k]
+            i = idx[k]
+            d = dist[i]
             reach = d - max(0.3, 0.01 * d)
             wx, wy, wz = _from_centre(o, c, r, rv, tv, i)
             # the window ends within a few mm of the point: its s is a close start
@@ -368,7 +379,8 @@ def _walk_lanes(cl, folds, fold_next, polyps, polyp_near, geo, bd, pr, centre, n
             if ev[a, 0] <= 0.0:
                 hidden[lane[a]] = True
                 continue
-            free = tl[a] + free_radius(bd, pr, ti[a], ev[a, 1], ev[a, 0])
+            ball = free_radius(bd, pr, ti[a], ev[a, 1], ev[a, 0])
+            free = tl[a] + (ball if ball > 0.0 else 0.0)  # (NaN: none passed over)
             j = max(jl[a] + 1, int(math.ceil((free - t_lo[a]) * (1.0 / OCC_STEP_MM))))
             if t_lo[a] + j * OCC_STEP_MM < free:  # rounding
                 j += 1
