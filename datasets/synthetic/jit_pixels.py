@@ -34,7 +34,6 @@ from prism.datasets.synthetic.jit_scene import (
     INLINE,
     JIT,
     albedo_wet,
-    evaluate,
     fold_info,
     gradient,
     less_folds,
