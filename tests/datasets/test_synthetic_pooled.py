@@ -55,19 +55,25 @@ def test_no_more_than_the_window_is_rendered_ahead_of_the_writer():
 
 
 def test_an_error_in_the_writer_kills_the_workers_at_once():
-    request = plan_clips("c3vd", 1, 40, (96, 80), None, 2)[0].request
-    start = time.monotonic()
+    # The reference renderer at 360x288: a frame costs ~0.5-2 s of a core, so the window of
+    # frames queued ahead (AHEAD_PER_WORKER a worker) is seconds of work a clean shutdown
+    # would wait for. Timed from the error, not from the start: starting the pool is no part
+    # of it (several seconds on a loaded machine).
+    request = plan_clips("c3vd", 1, 40, (360, 288), None, 2, renderer="reference")[0].request
     with pytest.raises(RuntimeError, match="the writer failed"):
         with PooledRenderer(2) as render:
             frames = render(request)
+            start = time.monotonic()
             next(frames)
+            one_frame = time.monotonic() - start  # at least one frame's rendering
+            failed = time.monotonic()
             raise RuntimeError("the writer failed")
     deadline = time.monotonic() + 10
     while multiprocessing.active_children() and time.monotonic() < deadline:
         time.sleep(0.05)
     assert not multiprocessing.active_children()
-    # 40 frames would take over 10 s to render: the pool did not wait for its queue.
-    assert time.monotonic() - start < 10
+    # Both workers were mid-frame with more queued: waiting for them would take a frame or more.
+    assert time.monotonic() - failed < min(1.0, 0.5 * one_frame)
 
 
 def test_a_worker_killed_mid_clip_is_one_error_naming_the_clip():
