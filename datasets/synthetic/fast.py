@@ -56,8 +56,10 @@ import numpy as np
 from prism.datasets.synthetic.fast_mesh import _in_frame, _lens, _mesh, _plan
 from prism.datasets.synthetic.jit_image import encode, fold_edges, gamma_table, project_points, raster
 from prism.datasets.synthetic.jit_march import march_tables, settle
-from prism.datasets.synthetic.jit_pixels import occluded, shade_pixels, trace_pixels
-from prism.datasets.synthetic.jit_scene import scene_tables, texture_tables
+from prism.datasets.synthetic.jit_pixels import occluded, trace_pixels
+from prism.datasets.synthetic.jit_scene import scene_tables
+from prism.datasets.synthetic.jit_shade import shade_pixels
+from prism.datasets.synthetic.jit_texture import texture_tables
 from prism.datasets.synthetic.path import CameraPath
 from prism.datasets.synthetic.render import RenderedFrame, RenderOptions, _check_pose, sequence_of
 from prism.datasets.synthetic.scene import ColonScene

@@ -11,16 +11,8 @@ import pytest
 from prism.datasets.synthetic import RenderOptions, make_scene
 from prism.datasets.synthetic.edges import fold_edge_map
 from prism.datasets.synthetic.jit_image import encode, fold_edges, gamma_table
-from prism.datasets.synthetic.jit_scene import (
-    albedo_wet,
-    evaluate,
-    gradient,
-    scene_tables,
-    texture_tables,
-    unmanaged_scene,
-    unmanaged_texture,
-    wall_grid,
-)
+from prism.datasets.synthetic.jit_scene import evaluate, gradient, scene_tables, unmanaged_scene, wall_grid
+from prism.datasets.synthetic.jit_texture import albedo_wet, texture_tables, unmanaged_texture
 from prism.datasets.synthetic.render import _encode
 
 
