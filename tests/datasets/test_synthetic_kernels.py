@@ -12,7 +12,8 @@ from prism.datasets.synthetic import RenderOptions, make_scene
 from prism.datasets.synthetic.edges import fold_edge_map
 from prism.datasets.synthetic.jit_image import encode, fold_edges, gamma_table
 from prism.datasets.synthetic.jit_scene import evaluate, gradient, scene_tables, unmanaged_scene, wall_grid
-from prism.datasets.synthetic.jit_texture import albedo_wet, texture_tables, unmanaged_texture
+from prism.datasets.synthetic.jit_shade import atan2
+from prism.datasets.synthetic.jit_texture import albedo_wet_block, texture_tables, unmanaged_texture
 from prism.datasets.synthetic.render import _encode
 
 
@@ -36,11 +37,21 @@ def _evaluate_many(tabs, pts, s0):
 
 @nb.njit
 def _albedo_many(tex, s, phi):
-    large, mid, fine, big, small, wet, cells, col, par = unmanaged_texture(tex)
-    out = np.empty((s.size, 4))
-    for k in range(s.size):
-        out[k, 0], out[k, 1], out[k, 2], out[k, 3] = albedo_wet(large, mid, fine, big, small, wet, cells, col, par,
-                                                                s[k], phi[k])
+    """(m, 4) albedo and wetness at (s, phi) (m,) from albedo_wet_block, in blocks of 100."""
+    out = np.empty((4, s.size))
+    scratch = np.empty((9, 100))
+    texv = unmanaged_texture(tex)
+    for b0 in range(0, s.size, 100):
+        n = min(100, s.size - b0)
+        albedo_wet_block(texv, s[b0:], phi[b0:], n, scratch, out[:, b0:])
+    return out.T
+
+
+@nb.njit
+def _atan2_many(y, x):
+    out = np.empty(y.size)
+    for k in range(y.size):
+        out[k] = atan2(y[k], x[k])
     return out
 
 
@@ -98,9 +109,26 @@ def test_albedo_and_wetness_are_the_texture_s(scene):
     rng = np.random.default_rng(1)
     s = rng.uniform(0.0, scene.s_max, 5000)
     phi = rng.uniform(-np.pi, np.pi, 5000)
+    # The lattice's ends in s and the seam in phi (phi = -pi, 0, pi and a hair around them).
+    s[:6] = [0.0, scene.s_max, 0.0, scene.s_max, 1e-9, scene.s_max - 1e-9]
+    phi[:12] = [-np.pi, np.pi, 0.0, -1e-17, 1e-17, np.pi - 1e-15, -np.pi + 1e-15, 2.0, -2.0, 1e-300, -5e-324, 3.0]
     got = _albedo_many(texture_tables(scene), s, phi)
     np.testing.assert_allclose(got[:, :3], scene.texture.albedo(s, phi), atol=1e-12)
     np.testing.assert_allclose(got[:, 3], scene.texture.wetness(s, phi), atol=1e-12)
+
+
+def test_atan2_is_math_s():
+    rng = np.random.default_rng(4)
+    phi = rng.uniform(-np.pi, np.pi, 20000)
+    phi[:16] = np.arange(-8, 8) * (np.pi / 8)  # the reduction's switch points and the axes
+    scale = rng.uniform(1e-3, 1e3, phi.size)
+    y, x = scale * np.sin(phi), scale * np.cos(phi)
+    y[16:22] = [0.0, 0.0, 1.0, -1.0, 1e-300, 0.0]
+    x[16:22] = [1.0, -1.0, 0.0, 0.0, 1.0, 0.0]
+    ref = np.arctan2(y, x)
+    # A few ulps of pi: the texture's steepest slope (a vessel line, ~1e3 per rad) turns
+    # 1e-15 rad into < 1e-12 of albedo, the texture test's bound.
+    np.testing.assert_allclose(_atan2_many(y, x), ref, rtol=0, atol=1e-15)
 
 
 def test_fold_edges_are_edges_py_s_labels():
