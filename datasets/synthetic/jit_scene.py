@@ -225,22 +225,6 @@ def gradient(cl, geo, e):
             _gradient_axis(cl, i, u, 2, a, b, c, sn))
 
 
-@nb.njit(**INLINE)
-def fold_info(folds, fold_next, s, c, sn, i):
-    """The dominant fold at (s, phi) (scene._fold_info): (id, x, height, lift)."""
-    j = fold_next[i]
-    best = (j - 1, 0.0, 0.0, -1.0)
-    for k in range(j - 1, j + 1):
-        a, x = _fold(folds, k, s, c, sn)
-        height = folds[k, 1] * a * a * (3.0 - 2.0 * a)
-        y = max(1.0 - x * x * (1.0 / 9.0), 0.0)
-        lift = height * y * y * y
-        if k == j - 1 or lift > best[3]:
-            best = (k, x, height, lift)
-    return best
-
-
-
 # ---------------------------------------------------------------- the wall's parametric grid
 @nb.njit(**PRECISE)  # with fastmath a vertex's gradient moved 1.3e-3 from f's (tested within 1e-3)
 def wall_grid(tabs, s_rows, phi, pts, grads):

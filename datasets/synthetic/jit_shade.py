@@ -20,7 +20,7 @@ import math
 import numba as nb
 import numpy as np
 
-from prism.datasets.synthetic.jit_scene import INLINE, JIT, _fold, unmanaged, unmanaged_scene
+from prism.datasets.synthetic.jit_scene import INLINE, JIT, unmanaged, unmanaged_scene
 from prism.datasets.synthetic.jit_texture import albedo_wet_block, unmanaged_texture
 
 BLOCK = 128  # hits a block: 33 rows of 128 float64 (33 KB), about the 32 KB L1 data cache
@@ -114,45 +114,85 @@ def _power(shininess, whole, n, w):
 
 
 @nb.njit(**INLINE)
-def _folds(folds, fold_next, n, w):
-    """The dominant fold (scene._fold_info, jit_scene.fold_info) at the block's n hits: its
-    id, x, height and lift, the two candidates side by side and the winner by selects."""
-    for p in range(n):
-        j = fold_next[int(w[_I, p])]
+def _fold_at(fold, s, c, sn):
+    """One fold's x, height and lift at (s, phi) (scene._fold_info's candidates, the formula
+    of jit_scene._fold); fold: its 9 table values as floats, so that a loop over pixels keeps
+    them in registers."""
+    s0, h, inv_w, cph, sph, lo, inv_range, tilt_c, tilt_s = fold
+    a = min(max(((c * cph + sn * sph) - lo) * inv_range, 0.0), 1.0)
+    x = (s - s0 - (sn * tilt_c - c * tilt_s)) * inv_w
+    height = h * a * a * (3.0 - 2.0 * a)
+    y = max(1.0 - x * x * (1.0 / 9.0), 0.0)
+    return x, height, height * y * y * y
+
+
+@nb.njit(**INLINE)
+def _fold_row(folds, k):
+    return (folds[k, 0], folds[k, 1], folds[k, 2], folds[k, 3], folds[k, 4], folds[k, 5], folds[k, 6], folds[k, 7],
+            folds[k, 8])
+
+
+@nb.njit(**INLINE)
+def _fold_run(first, second, j, p0, m, w):
+    """Hits p0 .. p0 + m - 1 (p0 unsigned: the indices are then known to be >= 0, which the
+    vectoriser needs) between the same two folds j - 1 (first) and j (second): the dominant
+    one's id, x, height and lift into w's rows _FOLD.. (a tie keeps the first, as
+    scene._fold_info)."""
+    for i in range(m):
+        p = p0 + np.uint64(i)
         s, c, sn = w[_S, p], w[_C, p], w[_SN, p]
-        a0, x0 = _fold(folds, j - 1, s, c, sn)
-        a1, x1 = _fold(folds, j, s, c, sn)
-        h0 = folds[j - 1, 1] * a0 * a0 * (3.0 - 2.0 * a0)
-        h1 = folds[j, 1] * a1 * a1 * (3.0 - 2.0 * a1)
-        y0 = max(1.0 - x0 * x0 * (1.0 / 9.0), 0.0)
-        y1 = max(1.0 - x1 * x1 * (1.0 / 9.0), 0.0)
-        lift0, lift1 = h0 * y0 * y0 * y0, h1 * y1 * y1 * y1
-        second = lift1 > lift0  # a tie keeps the first, as fold_info
-        w[_FOLD, p] = j if second else j - 1
-        w[_FOLD + 1, p] = x1 if second else x0
-        w[_FOLD + 2, p] = h1 if second else h0
-        w[_FOLD + 3, p] = lift1 if second else lift0
+        x0, h0, lift0 = _fold_at(first, s, c, sn)
+        x1, h1, lift1 = _fold_at(second, s, c, sn)
+        later = lift1 > lift0
+        w[_FOLD, p] = j if later else j - 1.0
+        w[_FOLD + 1, p] = x1 if later else x0
+        w[_FOLD + 2, p] = h1 if later else h0
+        w[_FOLD + 3, p] = lift1 if later else lift0
+
+
+@nb.njit(**INLINE)
+def _folds(folds, fold_next, n, w, jj):
+    """The dominant fold (scene._fold_info) at the block's n hits, of the two next to the
+    table sample (fold_next). By runs of hits with the same two folds (two or three runs a
+    block of 128), each a SIMD loop with the folds' values in registers: 1.0 ms a frame
+    against 1.7 for a loop that looks them up pixel by pixel (measured)."""
+    for p in range(n):
+        jj[p] = fold_next[int(w[_I, p])]
+    p0 = 0
+    while p0 < n:
+        j = jj[p0]
+        p1 = p0 + 1
+        while p1 < n and jj[p1] == j:
+            p1 += 1
+        _fold_run(_fold_row(folds, j - 1), _fold_row(folds, j), float(j), np.uint64(p0), p1 - p0, w)
+        p0 = p1
 
 
 @nb.njit(**INLINE)
 def _write(r, lt, pix, kk, n, w, o32, o64, v32, lin, fid):
-    """The block's outputs at pixels q = pix[kk[p]] (the images of `shade_pixels`)."""
+    """render._light's shading, specular term and linear RGB, the z-depth, the camera-frame
+    normal and the fold coordinates of the block's n hits, written to the images of
+    `shade_pixels` at pixels q = pix[kk[p]] (unsigned: no negative-index wraparound to test).
+    One loop: the stores are most of its cost, and a loop of the arithmetic into rows
+    first, then one of the stores, was slower (2.3 against 1.9 ms a frame, measured)."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r[0, 0], r[0, 1], r[0, 2], r[1, 0], r[1, 1], r[1, 2], r[2, 0], \
+        r[2, 1], r[2, 2]
+    k_s, red, green, blue = lt[4], lt[1], lt[2], lt[3]
     for p in range(n):
-        q = pix[kk[p]]
+        q = np.uint64(pix[kk[p]])
         t, cos, fall = w[_T, p], w[_COS, p], w[_FALL, p]
         shading = min(max(cos * fall, 0.0), 1.0)
-        spec = min(max(lt[4] * w[_ALBEDO + 3, p] * w[_POW, p] * fall, 0.0), 1.0)
+        spec = min(max(k_s * w[_ALBEDO + 3, p] * w[_POW, p] * fall, 0.0), 1.0)
         ar, ag, ab = w[_ALBEDO, p], w[_ALBEDO + 1, p], w[_ALBEDO + 2, p]
-        o32[0, q] = t * w[_RZ, p]
-        o32[1, q] = shading
-        o32[2, q] = spec
+        o32[0, q], o32[1, q], o32[2, q] = t * w[_RZ, p], shading, spec
         v32[0, q, 0], v32[0, q, 1], v32[0, q, 2] = ar, ag, ab
         nx, ny, nz = w[_NX, p], w[_NY, p], w[_NZ, p]
-        for j in range(3):
-            v32[1, q, j] = nx * r[0, j] + ny * r[1, j] + nz * r[2, j]
-        lin[q, 0] = ar * lt[1] * shading + spec
-        lin[q, 1] = ag * lt[2] * shading + spec
-        lin[q, 2] = ab * lt[3] * shading + spec
+        v32[1, q, 0] = nx * r00 + ny * r10 + nz * r20
+        v32[1, q, 1] = nx * r01 + ny * r11 + nz * r21
+        v32[1, q, 2] = nx * r02 + ny * r12 + nz * r22
+        lin[q, 0] = ar * red * shading + spec
+        lin[q, 1] = ag * green * shading + spec
+        lin[q, 2] = ab * blue * shading + spec
         fid[q] = int(w[_FOLD, p])
         o64[0, q], o64[1, q], o64[2, q], o64[3, q] = t, w[_FOLD + 1, p], w[_FOLD + 2, p], w[_FOLD + 3, p]
 
@@ -175,7 +215,7 @@ def shade_pixels(tabs, tex, rot, rays, pix, status, t, s, state, light, out32, o
     lt, o32, o64, v32, lin, fid = unmanaged(light), unmanaged(out32), unmanaged(out64), unmanaged(vec32), \
         unmanaged(linear), unmanaged(fold_id)
     w = np.empty((ROWS, BLOCK))  # (helpers get these once a block: their reference counts cost nothing)
-    kk = np.empty(BLOCK, dtype=np.int64)
+    kk, jj = np.empty(BLOCK, dtype=np.int64), np.empty(BLOCK, dtype=np.int64)
     shininess = lt[5]
     whole = shininess == math.floor(shininess) and 0.0 <= shininess <= 1024.0
     m = rv.shape[0]
@@ -190,5 +230,5 @@ def shade_pixels(tabs, tex, rot, rays, pix, status, t, s, state, light, out32, o
         _geometry(r, lt[0], n, w)
         _power(shininess, whole, n, w)
         albedo_wet_block(texv, w[_S], w[_PHI], n, w[_LAYERS:_ALBEDO], w[_ALBEDO:_ALBEDO + 4])
-        _folds(folds, fold_next, n, w)
+        _folds(folds, fold_next, n, w, jj)
         _write(r, lt, pix, kk, n, w, o32, o64, v32, lin, fid)
