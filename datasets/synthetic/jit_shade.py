@@ -215,7 +215,9 @@ def shade_pixels(tabs, tex, rot, rays, pix, status, t, s, state, light, out32, o
     lt, o32, o64, v32, lin, fid = unmanaged(light), unmanaged(out32), unmanaged(out64), unmanaged(vec32), \
         unmanaged(linear), unmanaged(fold_id)
     w = np.empty((ROWS, BLOCK))  # (helpers get these once a block: their reference counts cost nothing)
-    kk, jj = np.empty(BLOCK, dtype=np.int64), np.empty(BLOCK, dtype=np.int64)
+    # The hits' indices unsigned (as the pixel indices in _write): no negative-index wraparound
+    # to test at every lookup.
+    kk, jj = np.empty(BLOCK, dtype=np.uint64), np.empty(BLOCK, dtype=np.int64)
     shininess = lt[5]
     whole = shininess == math.floor(shininess) and 0.0 <= shininess <= 1024.0
     m = rv.shape[0]
@@ -223,7 +225,7 @@ def shade_pixels(tabs, tex, rot, rays, pix, status, t, s, state, light, out32, o
     while k < m:
         n = 0
         while k < m and n < BLOCK:  # the next BLOCK hits, without a branch on status
-            kk[n] = k
+            kk[n] = np.uint64(k)
             n += status[k] == 1
             k += 1
         _gather(kk, n, t, s, st, rv, w)
