@@ -64,6 +64,14 @@ def atan2(y, x):
 
 
 @nb.njit(**INLINE)
+def _rotation(r):
+    """The 3 x 3 matrix r's entries row by row, as floats: a loop keeps them in registers
+    instead of reloading them after every store (the compiler cannot tell r from the stores'
+    arrays)."""
+    return r[0, 0], r[0, 1], r[0, 2], r[1, 0], r[1, 1], r[1, 2], r[2, 0], r[2, 1], r[2, 2]
+
+
+@nb.njit(**INLINE)
 def _gather(kk, n, t, s, st, rv, w):
     """The block's hits k = kk[p], p < n: their t, s, state (cos phi, sin phi, table index,
     normal) and camera-frame ray into w's rows."""
@@ -79,11 +87,12 @@ def _gather(kk, n, t, s, st, rv, w):
 def _geometry(r, light_mm, n, w):
     """phi, the cosine of incidence (the world ray r @ ray against the normal) and the light's
     falloff (light_mm / t)^2 of the block's n hits."""
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(r)
     for p in range(n):
         rx, ry, rz = w[_RX, p], w[_RY, p], w[_RZ, p]
-        dx = r[0, 0] * rx + r[0, 1] * ry + r[0, 2] * rz
-        dy = r[1, 0] * rx + r[1, 1] * ry + r[1, 2] * rz
-        dz = r[2, 0] * rx + r[2, 1] * ry + r[2, 2] * rz
+        dx = r00 * rx + r01 * ry + r02 * rz
+        dy = r10 * rx + r11 * ry + r12 * rz
+        dz = r20 * rx + r21 * ry + r22 * rz
         w[_COS, p] = min(max(-(w[_NX, p] * dx + w[_NY, p] * dy + w[_NZ, p] * dz), 0.0), 1.0)
         f = light_mm / w[_T, p]
         w[_FALL, p] = f * f
@@ -175,8 +184,7 @@ def _write(r, lt, pix, kk, n, w, o32, o64, v32, lin, fid):
     `shade_pixels` at pixels q = pix[kk[p]] (unsigned: no negative-index wraparound to test).
     One loop: the stores are most of its cost, and a loop of the arithmetic into rows
     first, then one of the stores, was slower (2.3 against 1.9 ms a frame, measured)."""
-    r00, r01, r02, r10, r11, r12, r20, r21, r22 = r[0, 0], r[0, 1], r[0, 2], r[1, 0], r[1, 1], r[1, 2], r[2, 0], \
-        r[2, 1], r[2, 2]
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = _rotation(r)
     k_s, red, green, blue = lt[4], lt[1], lt[2], lt[3]
     for p in range(n):
         q = np.uint64(pix[kk[p]])
@@ -231,6 +239,6 @@ def shade_pixels(tabs, tex, rot, rays, pix, status, t, s, state, light, out32, o
         _gather(kk, n, t, s, st, rv, w)
         _geometry(r, lt[0], n, w)
         _power(shininess, whole, n, w)
-        albedo_wet_block(texv, w[_S], w[_PHI], n, w[_LAYERS:_ALBEDO], w[_ALBEDO:_ALBEDO + 4])
+        albedo_wet_block(texv, w, n, _S, _PHI, _LAYERS, _ALBEDO)
         _folds(folds, fold_next, n, w, jj)
         _write(r, lt, pix, kk, n, w, o32, o64, v32, lin, fid)

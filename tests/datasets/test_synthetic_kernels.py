@@ -38,13 +38,15 @@ def _evaluate_many(tabs, pts, s0):
 @nb.njit
 def _albedo_many(tex, s, phi):
     """(m, 4) albedo and wetness at (s, phi) (m,) from albedo_wet_block, in blocks of 100."""
-    out = np.empty((4, s.size))
-    scratch = np.empty((9, 100))
+    out = np.empty((s.size, 4))
+    w = np.empty((15, 100))  # rows: s, phi, nine of scratch, the four results
     texv = unmanaged_texture(tex)
     for b0 in range(0, s.size, 100):
         n = min(100, s.size - b0)
-        albedo_wet_block(texv, s[b0:], phi[b0:], n, scratch, out[:, b0:])
-    return out.T
+        w[0, :n], w[1, :n] = s[b0:b0 + n], phi[b0:b0 + n]
+        albedo_wet_block(texv, w, n, 0, 1, 2, 11)
+        out[b0:b0 + n] = w[11:15, :n].T
+    return out
 
 
 @nb.njit
