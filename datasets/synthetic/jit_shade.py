@@ -220,6 +220,7 @@ def shade_pixels(tabs, tex, rot, rays, pix, status, t, s, state, light, out32, o
     cl, folds, fold_next, polyps, polyp_near, geo = unmanaged_scene(tabs)
     texv = unmanaged_texture(tex)
     r, rv, st = unmanaged(rot), unmanaged(rays), unmanaged(state)
+    tv, sv, px = unmanaged(t), unmanaged(s), unmanaged(pix)
     lt, o32, o64, v32, lin, fid = unmanaged(light), unmanaged(out32), unmanaged(out64), unmanaged(vec32), \
         unmanaged(linear), unmanaged(fold_id)
     w = np.empty((ROWS, BLOCK))  # (helpers get these once a block: their reference counts cost nothing)
@@ -236,9 +237,9 @@ def shade_pixels(tabs, tex, rot, rays, pix, status, t, s, state, light, out32, o
             kk[n] = np.uint64(k)
             n += status[k] == 1
             k += 1
-        _gather(kk, n, t, s, st, rv, w)
+        _gather(kk, n, tv, sv, st, rv, w)
         _geometry(r, lt[0], n, w)
         _power(shininess, whole, n, w)
         albedo_wet_block(texv, w, n, _S, _PHI, _LAYERS, _ALBEDO)
         _folds(folds, fold_next, n, w, jj)
-        _write(r, lt, pix, kk, n, w, o32, o64, v32, lin, fid)
+        _write(r, lt, px, kk, n, w, o32, o64, v32, lin, fid)
