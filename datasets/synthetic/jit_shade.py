@@ -23,7 +23,11 @@ import numpy as np
 from prism.datasets.synthetic.jit_scene import INLINE, JIT, unmanaged, unmanaged_scene
 from prism.datasets.synthetic.jit_texture import albedo_wet_block, unmanaged_texture
 
-BLOCK = 128  # hits a block: 33 rows of 128 float64 (33 KB), about the 32 KB L1 data cache
+BLOCK = 256  # hits a block: 33 rows of 256 float64 (68 KB, in L2; measured 4% faster than 128, 512 slower)
+# The scratch's rows are BLOCK + 8 long: 2 KB (or 1, 4 KB) apart, every row's p-th value would
+# fall in the same few sets of the 8-way L1 cache, and the 33 rows' loops evict one another
+# (512 unpadded: 40% slower).
+ROW = BLOCK + 8
 
 # Rows of the block's scratch (ROWS, BLOCK) float64.
 _T, _S, _C, _SN, _I, _NX, _NY, _NZ, _RX, _RY, _RZ = range(11)  # gathered: t, s, cos, sin phi, table index,
@@ -223,7 +227,7 @@ def shade_pixels(tabs, tex, rot, rays, pix, status, t, s, state, light, out32, o
     tv, sv, px = unmanaged(t), unmanaged(s), unmanaged(pix)
     lt, o32, o64, v32, lin, fid = unmanaged(light), unmanaged(out32), unmanaged(out64), unmanaged(vec32), \
         unmanaged(linear), unmanaged(fold_id)
-    w = np.empty((ROWS, BLOCK))  # (helpers get these once a block: their reference counts cost nothing)
+    w = np.empty((ROWS, ROW))  # (helpers get these once a block: their reference counts cost nothing)
     # The hits' indices unsigned (as the pixel indices in _write): no negative-index wraparound
     # to test at every lookup.
     kk, jj = np.empty(BLOCK, dtype=np.uint64), np.empty(BLOCK, dtype=np.int64)
