@@ -4,13 +4,14 @@ coordinates (scene._fold_info), from the hit that jit_pixels.trace_pixels (or
 jit_march.settle) found.
 
 The hits go through in blocks of `BLOCK` pixels, each step of the shading a loop of its own
-over the block's rows (structure of arrays, all in L1): gather the hits' t, s, state and
+over the block's rows (structure of arrays, in L2): gather the hits' t, s, state and
 rays; the geometry (ray direction, cos, falloff, phi); the shininess power; the six noise
 layers and the albedo; then the fold coordinates and the writes to the images. Short loop
 bodies without calls or branches let the compiler use SIMD where it can and the processor
 overlap neighbouring pixels' independent chains where it cannot. The shading of a 360x288
-frame (95k hits): 9.5 ms against 17.5 ms for one loop a pixel with a libm atan2 and the six
-lookups one after the other (bench: the kernel alone on six captured frames, interleaved).
+frame (95k hits): 8.4 ms against 17.8 ms for one loop a pixel with a libm atan2 and the six
+lookups one after the other (the kernel alone on six captured frames, interleaved; 2-core
+Zen 1 VM under load).
 """
 
 from __future__ import annotations
@@ -23,13 +24,13 @@ import numpy as np
 from prism.datasets.synthetic.jit_scene import INLINE, JIT, unmanaged, unmanaged_scene
 from prism.datasets.synthetic.jit_texture import albedo_wet_block, unmanaged_texture
 
-BLOCK = 256  # hits a block: 33 rows of 256 float64 (68 KB, in L2; measured 4% faster than 128, 512 slower)
-# The scratch's rows are BLOCK + 8 long: 2 KB (or 1, 4 KB) apart, every row's p-th value would
-# fall in the same few sets of the 8-way L1 cache, and the 33 rows' loops evict one another
-# (512 unpadded: 40% slower).
+BLOCK = 256  # hits a block: 33 rows of 256 float64 (68 KB, in L2; measured 4% faster than 128)
+# The scratch's rows are BLOCK + 8 long. Unpadded, rows 1, 2 or 4 KB apart (BLOCK 128, 256,
+# 512) put every row's p-th value in the same few sets of the 8-way L1 cache, and a loop over
+# many rows evicts its own data (BLOCK 512 unpadded: 40% slower, measured).
 ROW = BLOCK + 8
 
-# Rows of the block's scratch (ROWS, BLOCK) float64.
+# Rows of the block's scratch (ROWS, ROW) float64.
 _T, _S, _C, _SN, _I, _NX, _NY, _NZ, _RX, _RY, _RZ = range(11)  # gathered: t, s, cos, sin phi, table index,
 _PHI, _COS, _FALL, _POW, _X = range(11, 16)  # normal, ray; phi (rad), cos of incidence, falloff, cos ** n, scratch
 _FOLD = 16  # the dominant fold's id, x, height, lift
@@ -166,8 +167,8 @@ def _fold_run(first, second, j, p0, m, w):
 @nb.njit(**INLINE)
 def _folds(folds, fold_next, n, w, jj):
     """The dominant fold (scene._fold_info) at the block's n hits, of the two next to the
-    table sample (fold_next). By runs of hits with the same two folds (two or three runs a
-    block of 128), each a SIMD loop with the folds' values in registers: 1.0 ms a frame
+    table sample (fold_next). By runs of hits with the same two folds (~2.5 runs a 128 hits,
+    ~50 hits a run), each a SIMD loop with the folds' values in registers: 1.0 ms a frame
     against 1.7 for a loop that looks them up pixel by pixel (measured)."""
     for p in range(n):
         jj[p] = fold_next[int(w[_I, p])]
