@@ -1,6 +1,6 @@
-"""The fast renderer's compiled kernels (jit_scene, jit_image) against the numpy code they
-re-state: scene.py's wall and gradient, texture.py's albedo, edges.py's fold edges and
-render.py's encoding, point by point."""
+"""The fast renderer's compiled kernels (jit_scene, jit_texture, jit_shade, jit_image) against
+the numpy code they re-state: scene.py's wall and gradient, texture.py's albedo, math's
+atan2, edges.py's fold edges and render.py's encoding, point by point."""
 
 from __future__ import annotations
 
@@ -122,7 +122,9 @@ def test_albedo_and_wetness_are_the_texture_s(scene):
 def test_atan2_is_math_s():
     rng = np.random.default_rng(4)
     phi = rng.uniform(-np.pi, np.pi, 20000)
-    phi[:16] = np.arange(-8, 8) * (np.pi / 8)  # the reduction's switch points and the axes
+    phi[:16] = np.arange(-8, 8) * (np.pi / 8)  # the axes and diagonals (where |y| and |x| swap)
+    switch = np.arctan(0.66) + np.array([-1e-12, 0.0, 1e-12])  # where the reduction switches
+    phi[22:34] = np.concatenate([switch, np.pi / 2 - switch, np.pi - switch, -switch])
     scale = rng.uniform(1e-3, 1e3, phi.size)
     y, x = scale * np.sin(phi), scale * np.cos(phi)
     y[16:22] = [0.0, 0.0, 1.0, -1.0, 1e-300, 0.0]
