@@ -1,7 +1,8 @@
 """The fast renderer of the procedural colon: the same image formation and ground truth as
 `render.render_frame` (the reference, kept for tests and benchmarks), found by rasterising the
 wall's parametric form and refining every pixel on the exact surface in compiled loops
-(numba kernels: jit_scene.py, jit_image.py, jit_pixels.py, jit_march.py, jit_noise.py).
+(numba kernels: jit_scene.py, jit_mesh.py, jit_image.py, jit_pixels.py, jit_shade.py,
+jit_texture.py, jit_march.py, jit_noise.py).
 
 The wall is a parametric surface: the point of tube coordinates (s, phi) is
 
@@ -19,10 +20,10 @@ four steps:
    model by a lookup table over the stereographic chart of directions (fast_mesh._Lens, built
    once per camera and field); triangles whose vertices all face away from the camera are
    dropped, and the nearest triangle wins each pixel centre.
-3. Refine and shade (jit_pixels.trace_pixels, jit_pixels.shade_pixels). From the winner's interpolated distance and
-   arc length, Newton's method along the pixel's own ray on the scene's f (the function the
-   reference tracer finds the zeros of), with the exact gradient at each iterate, until the
-   depth is within 1e-3 mm (1.2 evaluations of f a pixel on average); then the exact normal,
+3. Refine and shade (jit_pixels.trace_pixels, jit_shade.shade_pixels). From the winner's
+   interpolated distance and arc length, Newton's method along the pixel's own ray on the
+   scene's f (the function the reference tracer finds the zeros of), with the exact gradient
+   at each iterate, until the depth is within 1e-3 mm (1.2 evaluations of f a pixel on average); then the exact normal,
    render._light's lighting and texture, the z-depth and the fold coordinates. Rays that
    graze the wall near the seed, pixels without a triangle and near caps (a few a frame) get
    the reference's method ray by ray (jit_march.settle: a window of samples around the seed,
@@ -59,8 +60,10 @@ from prism.datasets.synthetic.jit_image import encode, fold_edges, gamma_table, 
 from prism.datasets.synthetic.jit_march import march_tables, settle
 from prism.datasets.synthetic.jit_mesh import camera_tube
 from prism.datasets.synthetic.jit_noise import standard_normals
-from prism.datasets.synthetic.jit_pixels import occluded, shade_pixels, trace_pixels
-from prism.datasets.synthetic.jit_scene import scene_tables, texture_tables
+from prism.datasets.synthetic.jit_pixels import occluded, trace_pixels
+from prism.datasets.synthetic.jit_scene import scene_tables
+from prism.datasets.synthetic.jit_shade import shade_pixels
+from prism.datasets.synthetic.jit_texture import texture_tables
 from prism.datasets.synthetic.path import CameraPath
 from prism.datasets.synthetic.render import RenderedFrame, RenderOptions, _check_pose, sequence_of
 from prism.datasets.synthetic.scene import ColonScene

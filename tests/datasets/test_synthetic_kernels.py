@@ -1,6 +1,7 @@
-"""The fast renderer's compiled kernels (jit_scene, jit_image, jit_noise) against the numpy
-code they re-state: scene.py's wall and gradient, texture.py's albedo, edges.py's fold edges and
-render.py's encoding, point by point; the sensor noise's normal draws against N(0, 1)."""
+"""The fast renderer's compiled kernels (jit_scene, jit_texture, jit_shade, jit_image, jit_noise)
+against the numpy code they re-state: scene.py's wall and gradient, texture.py's albedo, math's
+atan2, edges.py's fold edges and render.py's encoding, point by point; the sensor noise's normal
+draws against N(0, 1)."""
 
 from __future__ import annotations
 
@@ -14,15 +15,9 @@ from prism.datasets.synthetic.edges import fold_edge_map
 from prism.datasets.synthetic.fast_mesh import _lens
 from prism.datasets.synthetic.jit_image import encode, fold_edges, gamma_table, project_points, raster
 from prism.datasets.synthetic.jit_noise import standard_normals
-from prism.datasets.synthetic.jit_scene import (
-    albedo_wet,
-    evaluate,
-    gradient,
-    scene_tables,
-    texture_tables,
-    unmanaged_scene,
-    unmanaged_texture,
-)
+from prism.datasets.synthetic.jit_scene import evaluate, gradient, scene_tables, unmanaged_scene
+from prism.datasets.synthetic.jit_shade import atan2
+from prism.datasets.synthetic.jit_texture import albedo_wet_block, texture_tables, unmanaged_texture
 from prism.datasets.synthetic.render import _encode, frame_seed
 
 
@@ -46,11 +41,23 @@ def _evaluate_many(tabs, pts, s0):
 
 @nb.njit
 def _albedo_many(tex, s, phi):
-    large, mid, fine, big, small, wet, cells, col, par = unmanaged_texture(tex)
+    """(m, 4) albedo and wetness at (s, phi) (m,) from albedo_wet_block, in blocks of 100."""
     out = np.empty((s.size, 4))
-    for k in range(s.size):
-        out[k, 0], out[k, 1], out[k, 2], out[k, 3] = albedo_wet(large, mid, fine, big, small, wet, cells, col, par,
-                                                                s[k], phi[k])
+    w = np.empty((15, 100))  # rows: s, phi, nine of scratch, the four results
+    texv = unmanaged_texture(tex)
+    for b0 in range(0, s.size, 100):
+        n = min(100, s.size - b0)
+        w[0, :n], w[1, :n] = s[b0:b0 + n], phi[b0:b0 + n]
+        albedo_wet_block(texv, w, n, 0, 1, 2, 11)
+        out[b0:b0 + n] = w[11:15, :n].T
+    return out
+
+
+@nb.njit
+def _atan2_many(y, x):
+    out = np.empty(y.size)
+    for k in range(y.size):
+        out[k] = atan2(y[k], x[k])
     return out
 
 
@@ -92,9 +99,28 @@ def test_albedo_and_wetness_are_the_texture_s(scene):
     rng = np.random.default_rng(1)
     s = rng.uniform(0.0, scene.s_max, 5000)
     phi = rng.uniform(-np.pi, np.pi, 5000)
+    # The lattice's ends in s and the seam in phi (phi = -pi, 0, pi and a hair around them).
+    s[:6] = [0.0, scene.s_max, 0.0, scene.s_max, 1e-9, scene.s_max - 1e-9]
+    phi[:12] = [-np.pi, np.pi, 0.0, -1e-17, 1e-17, np.pi - 1e-15, -np.pi + 1e-15, 2.0, -2.0, 1e-300, -5e-324, 3.0]
     got = _albedo_many(texture_tables(scene), s, phi)
     np.testing.assert_allclose(got[:, :3], scene.texture.albedo(s, phi), atol=1e-12)
     np.testing.assert_allclose(got[:, 3], scene.texture.wetness(s, phi), atol=1e-12)
+
+
+def test_atan2_is_math_s():
+    rng = np.random.default_rng(4)
+    phi = rng.uniform(-np.pi, np.pi, 20000)
+    phi[:16] = np.arange(-8, 8) * (np.pi / 8)  # the axes and diagonals (where |y| and |x| swap)
+    switch = np.arctan(0.66) + np.array([-1e-12, 0.0, 1e-12])  # where the reduction switches
+    phi[22:34] = np.concatenate([switch, np.pi / 2 - switch, np.pi - switch, -switch])
+    scale = rng.uniform(1e-3, 1e3, phi.size)
+    y, x = scale * np.sin(phi), scale * np.cos(phi)
+    y[16:22] = [0.0, 0.0, 1.0, -1.0, 1e-300, 0.0]
+    x[16:22] = [1.0, -1.0, 0.0, 0.0, 1.0, 0.0]
+    ref = np.arctan2(y, x)
+    # A few ulps of pi: the texture's steepest slope (a vessel line, ~1e3 per rad) turns
+    # 1e-15 rad into < 1e-12 of albedo, the texture test's bound.
+    np.testing.assert_allclose(_atan2_many(y, x), ref, rtol=0, atol=1e-15)
 
 
 def test_fold_edges_are_edges_py_s_labels():
