@@ -65,10 +65,11 @@ class _Lens:
         # The field's pixels (flat indices) and their rays, for every frame.
         self.pix = np.nonzero(self.ok.ravel())[0]
         pix_rays = np.ascontiguousarray(self.rays.reshape(-1, 3)[self.pix])
-        # What the kernels take: the table as two (n + 1, n + 1) arrays, its scale and extent,
-        # and the field's rays (m, 3) (camera frame, at `pix`).
-        self.kernel_tables = (np.ascontiguousarray(uv[..., 0]), np.ascontiguousarray(uv[..., 1]), float(lut_scale),
-                              float(self.sig_max), pix_rays)
+        # What the kernels take: the table as one (n + 1, n + 1, 2) array (u and v of a cell side
+        # by side: a lookup reads half the cache lines of two arrays), its scale and extent, and
+        # the field's rays (m, 3) (camera frame, at `pix`).
+        self.kernel_tables = (np.ascontiguousarray(uv, dtype=np.float64), float(lut_scale), float(self.sig_max),
+                              pix_rays)
 
 
 @functools.lru_cache(maxsize=8)

@@ -38,18 +38,19 @@ def to_chart(scale, sig_max, x, y, z):
 
 
 @nb.njit(**INLINE)
-def chart_to_pixel(lut_u, lut_v, gx, gy):
+def chart_to_pixel(lut, gx, gy):
     """u, v (pixels) at the table cell coordinates (gx, gy) of the chart (`project`); NaN
-    outside the table (or for NaN)."""
-    n = lut_u.shape[0] - 1
+    outside the table (or for NaN). lut (n + 1, n + 1, 2): u and v side by side, so a lookup's
+    eight values lie in two runs of 32 bytes (one cache line each, mostly), not four."""
+    n = lut.shape[0] - 1
     if not (gx >= 0.0 and gx < n and gy >= 0.0 and gy < n):
         return np.nan, np.nan
     ix, iy = int(gx), int(gy)
     fx, fy = gx - ix, gy - iy
-    a, b, c, d = lut_u[iy, ix], lut_u[iy, ix + 1], lut_u[iy + 1, ix], lut_u[iy + 1, ix + 1]
+    a, b, c, d = lut[iy, ix, 0], lut[iy, ix + 1, 0], lut[iy + 1, ix, 0], lut[iy + 1, ix + 1, 0]
     top = a + fx * (b - a)
     u = top + fy * (c + fx * (d - c) - top)
-    a, b, c, d = lut_v[iy, ix], lut_v[iy, ix + 1], lut_v[iy + 1, ix], lut_v[iy + 1, ix + 1]
+    a, b, c, d = lut[iy, ix, 1], lut[iy, ix + 1, 1], lut[iy + 1, ix, 1], lut[iy + 1, ix + 1, 1]
     top = a + fx * (b - a)
     v = top + fy * (c + fx * (d - c) - top)
     return u, v
@@ -57,12 +58,13 @@ def chart_to_pixel(lut_u, lut_v, gx, gy):
 
 @intrinsic
 def _prefetch(typingctx, arr, i, j):
-    """Ask the processor to fetch arr[i, j] (a 2-D array, indices in range) into its caches
-    (llvm.prefetch: no fault, no wait)."""
+    """Ask the processor to fetch arr[i, j] (arr[i, j, 0] for a 3-D array; indices in range)
+    into its caches (llvm.prefetch: no fault, no wait)."""
     def codegen(context, builder, signature, args):
         aryty = signature.args[0]
         ary = context.make_array(aryty)(context, builder, args[0])
-        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1], args[2]], wraparound=False)
+        index = [args[1], args[2]] + [context.get_constant(types.intp, 0)] * (aryty.ndim - 2)
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, index, wraparound=False)
         i8p, i32 = ir.IntType(8).as_pointer(), ir.IntType(32)
         fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
                                             "llvm.prefetch.p0i8")
@@ -82,17 +84,17 @@ _AHEAD = 16  # points between a lookup's prefetch and the lookup
 
 
 @nb.njit(**JIT)
-def project_points(lut_u, lut_v, scale, sig_max, pts, grads, centre, rot, shift, zoom, uv, dist, front):
+def project_points(lut, scale, sig_max, pts, grads, centre, rot, shift, zoom, uv, dist, front):
     """Project world points pts (m, 3) seen from `centre` (3,) with camera-to-world rotation
     `rot` into uv (m, 2) pixels (then x zoom + shift: a grid around the image), their
     distances from the centre into dist (m,), and into front (m,) bool whether the gradient
     grads (m, 3) there faces the centre (grad . (p - centre) < 0).
 
     Two passes: the chart coordinates of every point first (kept in uv), then the table
-    lookups, each point's four cells prefetched _AHEAD points before. The tables (2 x 2 MB)
-    are out of L2: the lookups of one pass took 70 ns a point, waiting on memory in turn."""
-    lut_u, lut_v = unmanaged(lut_u), unmanaged(lut_v)
-    m, n = pts.shape[0], lut_u.shape[0] - 1
+    lookups, each point's four cells prefetched _AHEAD points before. The table (4 MB) is out
+    of L2: the lookups of one pass took 70 ns a point, waiting on memory in turn."""
+    lut = unmanaged(lut)
+    m, n = pts.shape[0], lut.shape[0] - 1
     for k in range(m):
         wx, wy, wz = pts[k, 0] - centre[0], pts[k, 1] - centre[1], pts[k, 2] - centre[2]
         x = wx * rot[0, 0] + wy * rot[1, 0] + wz * rot[2, 0]
@@ -104,11 +106,9 @@ def project_points(lut_u, lut_v, scale, sig_max, pts, grads, centre, rot, shift,
     for k in range(m):
         j = min(k + _AHEAD, m - 1)
         ix, iy = _cell(uv[j, 0], n), _cell(uv[j, 1], n)
-        _prefetch(lut_u, iy, ix)
-        _prefetch(lut_u, iy + 1, ix)
-        _prefetch(lut_v, iy, ix)
-        _prefetch(lut_v, iy + 1, ix)
-        u, v = chart_to_pixel(lut_u, lut_v, uv[k, 0], uv[k, 1])
+        _prefetch(lut, iy, ix)
+        _prefetch(lut, iy + 1, ix)
+        u, v = chart_to_pixel(lut, uv[k, 0], uv[k, 1])
         uv[k, 0] = (u + 0.5) * zoom - 0.5 + shift[0]
         uv[k, 1] = (v + 0.5) * zoom - 0.5 + shift[1]
 
@@ -237,22 +237,45 @@ def raster(uv, dist, front, tris, use, width, height, zbuf, win, bary):
 
 
 @nb.njit(**INLINE)
-def around(zbuf, width, height, qx, qy):
-    """(nearest, farthest, bilinear) distance of zbuf's four pixel centres around (qx, qy)
-    (inf where outside the grid)."""
+def corners(zbuf, width, height, qx, qy):
+    """zbuf's four pixel centres around (qx, qy) and the offsets from the first:
+    (z00, z01, z10, z11, fx, fy), z_yx at column floor(qx) + x, row floor(qy) + y (the last
+    column and row clamped one back: fx, fy in [0, 1]); all inf (offsets 0) outside the grid."""
     if not (qx >= 0.0 and qx <= width - 1 and qy >= 0.0 and qy <= height - 1):
-        return np.inf, np.inf, np.inf
+        return np.inf, np.inf, np.inf, np.inf, 0.0, 0.0
     fx0 = min(int(math.floor(qx)), width - 2)
     fy0 = min(int(math.floor(qy)), height - 2)
-    fx, fy = qx - fx0, qy - fy0
-    near, far, bil = np.inf, 0.0, 0.0
-    for dy in range(2):
-        for dx in range(2):
-            d = zbuf[(fy0 + dy) * width + fx0 + dx]
-            near = min(near, d)
-            far = max(far, d)
-            bil += (fx if dx else 1.0 - fx) * (fy if dy else 1.0 - fy) * d
-    return near, far, bil
+    q = fy0 * width + fx0
+    return zbuf[q], zbuf[q + 1], zbuf[q + width], zbuf[q + width + 1], qx - fx0, qy - fy0
+
+
+@nb.njit(**INLINE)
+def nearest(z00, z01, z10, z11):
+    """The smallest of `corners`' four distances (inf where outside the grid)."""
+    return min(min(z00, z01), min(z10, z11))
+
+
+@nb.njit(**INLINE)
+def far_and_bilinear(z00, z01, z10, z11, fx, fy):
+    """The largest of `corners`' four distances (at least 0) and their bilinear blend at the
+    offsets fx, fy (inf or NaN where a corner is inf: 0 x inf, outside the grid too)."""
+    far = max(max(max(0.0, z00), z01), max(z10, z11))
+    bil = (1.0 - fx) * (1.0 - fy) * z00
+    bil += fx * (1.0 - fy) * z01
+    bil += (1.0 - fx) * fy * z10
+    bil += fx * fy * z11
+    return far, bil
+
+
+@nb.njit(**INLINE)
+def around(zbuf, width, height, qx, qy):
+    """(nearest, farthest, bilinear) distance of zbuf's four pixel centres around (qx, qy)
+    (inf where outside the grid): `corners`, `nearest`, `far_and_bilinear`."""
+    if not (qx >= 0.0 and qx <= width - 1 and qy >= 0.0 and qy <= height - 1):
+        return np.inf, np.inf, np.inf  # (the blend of four inf corners would be NaN: 0 x inf)
+    z00, z01, z10, z11, fx, fy = corners(zbuf, width, height, qx, qy)
+    far, bil = far_and_bilinear(z00, z01, z10, z11, fx, fy)
+    return nearest(z00, z01, z10, z11), far, bil
 
 
 @nb.njit(**INLINE)

@@ -28,7 +28,7 @@ import math
 import numba as nb
 import numpy as np
 
-from prism.datasets.synthetic.jit_image import around, chart_to_pixel
+from prism.datasets.synthetic.jit_image import chart_to_pixel, corners, far_and_bilinear, nearest
 from prism.datasets.synthetic.jit_march import free_radius
 from prism.datasets.synthetic.jit_scene import (
     INLINE,
@@ -271,7 +271,7 @@ def _from_centre(origin, centre, rot, rays, t, i):
 
 
 @nb.njit(**JIT)
-def occluded(tabs, march, lut_u, lut_v, scale, sig_max, zbuf, grid_w, grid_h, shift, zoom, centre, origin, rot,
+def occluded(tabs, march, lut, scale, sig_max, zbuf, grid_w, grid_h, shift, zoom, centre, origin, rot,
              rays, t, s, idx, hidden):
     """hidden[j] = the wall hides the hit of ray idx[j] from `centre`: the point origin + t[i]
     R rays[i] (i = idx[j]; rays (m, 3) camera frame, unit; t, s (m,) its distance and arc
@@ -279,14 +279,14 @@ def occluded(tabs, march, lut_u, lut_v, scale, sig_max, zbuf, grid_w, grid_h, sh
 
     zbuf (grid_h * grid_w,) is the mesh's distance from `centre` rasterised on a grid (the
     image's pixels x zoom + shift (2,), in the current camera's orientation `rot`, through the
-    lens's table lut_u, lut_v, scale, sig_max). A point is looked at when the wall seen at its
+    lens's table lut, scale, sig_max). A point is looked at when the wall seen at its
     projection is nearer than `reach` (its distance less max(0.3 mm, 1%), the reference's
     margin, render._hidden_from), or when the four grid distances around it jump (an outline)
     with a nearer one; f is then sampled along the segment (module doc; march:
     jit_march.march_tables, for the free balls).
     """
     cl, folds, fold_next, polyps, polyp_near, geo = unmanaged_scene(tabs)
-    lu, lv, zb, r = unmanaged(lut_u), unmanaged(lut_v), unmanaged(zbuf), unmanaged(rot)
+    lt, zb, r = unmanaged(lut), unmanaged(zbuf), unmanaged(rot)
     bd, pr = unmanaged(march[0]), unmanaged(march[1])
     o, c, rv, tv = unmanaged(origin), unmanaged(centre), unmanaged(rays), unmanaged(t)
     m = idx.shape[0]
@@ -322,9 +322,16 @@ def occluded(tabs, march, lut_u, lut_v, scale, sig_max, zbuf, grid_w, grid_h, sh
         reach = d - max(0.3, 0.01 * d)
         if not reach > 0.0:
             continue
-        u, v = chart_to_pixel(lu, lv, gx[i], gy[i])
-        near, far, mid = around(zb, grid_w, grid_h, (u + 0.5) * zoom - 0.5 + shift[0],
-                                (v + 0.5) * zoom - 0.5 + shift[1])
+        u, v = chart_to_pixel(lt, gx[i], gy[i])
+        z00, z01, z10, z11, fx, fy = corners(zb, grid_w, grid_h, (u + 0.5) * zoom - 0.5 + shift[0],
+                                             (v + 0.5) * zoom - 0.5 + shift[1])
+        near = nearest(z00, z01, z10, z11)
+        # Most points see their own wall (near ~ d > reach): both tests below need near < reach
+        # or the blend (mid) < reach, and mid >= near (1 - 1e-15) (weights in [0, 1] summing to
+        # 1, rounding a few ulps), so no walk; the blend and the far corner are not needed.
+        if near * (1.0 - 1e-12) >= reach:
+            continue
+        far, mid = far_and_bilinear(z00, z01, z10, z11, fx, fy)
         jump = far - near > max(1.0, 0.05 * d)  # False where no wall is seen at all (inf - inf)
         if mid < reach or (jump and near < reach):
             walk[n_walk], walk_near[n_walk] = k, near

@@ -12,7 +12,7 @@ from scipy import stats
 from prism.datasets.synthetic import RenderOptions, make_scene
 from prism.datasets.synthetic.edges import fold_edge_map
 from prism.datasets.synthetic.fast_mesh import _lens
-from prism.datasets.synthetic.jit_image import encode, fold_edges, gamma_table, project_points, raster
+from prism.datasets.synthetic.jit_image import around, corners, encode, fold_edges, gamma_table, nearest, project_points, raster
 from prism.datasets.synthetic.jit_noise import standard_normals
 from prism.datasets.synthetic.jit_scene import (
     albedo_wet,
@@ -249,15 +249,14 @@ def test_project_points_is_the_camera_s():
 
     rng = np.random.default_rng(5)
     for name, cam in CAMERAS.items():
-        lut_u, lut_v, scale, sig_max, _ = _lens(cam, "circle").kernel_tables
+        lut, scale, sig_max, _ = _lens(cam, "circle").kernel_tables
         pts = rng.normal(0.0, 10.0, (3000, 3)) + [1.0, -2.0, 3.0]
         grads = rng.normal(size=(3000, 3))
         centre = np.array([1.0, -2.0, 3.0])
         angle = 0.3
         rot = np.array([[np.cos(angle), 0.0, np.sin(angle)], [0.0, 1.0, 0.0], [-np.sin(angle), 0.0, np.cos(angle)]])
         uv, dist, front = np.zeros((3000, 2)), np.zeros(3000), np.zeros(3000, dtype=bool)
-        project_points(lut_u, lut_v, scale, sig_max, pts, grads, centre, rot, np.array([3.0, -1.0]), 1.5, uv, dist,
-                       front)
+        project_points(lut, scale, sig_max, pts, grads, centre, rot, np.array([3.0, -1.0]), 1.5, uv, dist, front)
         cam_pts = (pts - centre) @ rot  # world -> camera frame (rot is camera-to-world)
         want = (cam.project(cam_pts) + 0.5) * 1.5 - 0.5 + [3.0, -1.0]
         seen = np.isfinite(uv[:, 0])
@@ -269,3 +268,40 @@ def test_project_points_is_the_camera_s():
         assert np.abs(uv[inside] - want[inside]).max() < 1e-2, name
         np.testing.assert_allclose(dist, np.linalg.norm(pts - centre, axis=1), rtol=1e-12)
         np.testing.assert_array_equal(front, np.einsum("ij,ij->i", grads, pts - centre) < 0)
+
+
+@nb.njit
+def _around_many(zbuf, width, height, q, out):
+    for k in range(q.shape[0]):
+        out[k, 0], out[k, 1], out[k, 2] = around(zbuf, width, height, q[k, 0], q[k, 1])
+        z00, z01, z10, z11, _, _ = corners(zbuf, width, height, q[k, 0], q[k, 1])
+        out[k, 3] = nearest(z00, z01, z10, z11)
+
+
+def test_around_is_the_four_centres_and_their_blend():
+    """around's (nearest, farthest, bilinear) against numpy's, on a grid with empty (inf) cells;
+    and the bound occluded's early out rests on: the blend is at least the nearest (1 - 1e-12)."""
+    rng = np.random.default_rng(3)
+    width, height = 23, 17
+    zbuf = rng.uniform(1.0, 50.0, width * height)
+    zbuf[rng.random(zbuf.size) < 0.1] = np.inf
+    q = np.column_stack([rng.uniform(-1.0, width, 5000), rng.uniform(-1.0, height, 5000)])
+    q[:50] = np.column_stack([rng.integers(0, width, 50), rng.integers(0, height, 50)])  # on centres, edges
+    out = np.zeros((len(q), 4))
+    _around_many(zbuf, width, height, q, out)
+    grid = zbuf.reshape(height, width)
+    for (qx, qy), (near, far, bil, near_c) in zip(q, out):
+        assert near == near_c
+        if not (0.0 <= qx <= width - 1 and 0.0 <= qy <= height - 1):
+            assert near == far == bil == np.inf
+            continue
+        x0, y0 = min(int(np.floor(qx)), width - 2), min(int(np.floor(qy)), height - 2)
+        cell = grid[y0:y0 + 2, x0:x0 + 2]
+        assert near == cell.min() and far == cell.max()
+        if np.isfinite(cell).all():
+            fx, fy = qx - x0, qy - y0
+            w = np.array([[(1 - fx) * (1 - fy), fx * (1 - fy)], [(1 - fx) * fy, fx * fy]])
+            assert bil == pytest.approx((w * cell).sum(), rel=1e-12)
+            assert bil >= near * (1.0 - 1e-12)
+        else:
+            assert not bil < near  # inf or NaN (0 x inf): never below the nearest
