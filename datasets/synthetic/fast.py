@@ -197,7 +197,7 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
                             depth_only=True)
         hidden = np.zeros(hp.size, dtype=np.bool_)
         occluded(tabs, march_tables(scene), *lut, zb2, gw, gh, np.array([mx, my], dtype=np.float64), zoom, np.ascontiguousarray(also),
-                 origin, rot, rays, t_hit, s_hit, hp, hidden)
+                 origin, rot, rays, t_hit, s_hit, hp, _scratch("occluded work", (3, rays.shape[0])), hidden)
         occlusion[pix[hp[hidden]]] = 255
     rgb = np.zeros((height, width, 3), dtype=np.uint8)
     noise = np.zeros((0, 0, 0))

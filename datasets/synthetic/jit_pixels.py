@@ -272,10 +272,11 @@ def _from_centre(origin, centre, rot, rays, t, i):
 
 @nb.njit(**JIT)
 def occluded(tabs, march, lut, scale, sig_max, zbuf, grid_w, grid_h, shift, zoom, centre, origin, rot,
-             rays, t, s, idx, hidden):
+             rays, t, s, idx, work, hidden):
     """hidden[j] = the wall hides the hit of ray idx[j] from `centre`: the point origin + t[i]
     R rays[i] (i = idx[j]; rays (m, 3) camera frame, unit; t, s (m,) its distance and arc
-    length, mm).
+    length, mm). work (3, m): scratch (its contents undefined before and after; a caller's
+    array kept between frames: fresh, its 2.3 MB were page faults, 0.8 ms a 360x288 frame).
 
     zbuf (grid_h * grid_w,) is the mesh's distance from `centre` rasterised on a grid (the
     image's pixels x zoom + shift (2,), in the current camera's orientation `rot`, through the
@@ -296,7 +297,7 @@ def occluded(tabs, march, lut, scale, sig_max, zbuf, grid_w, grid_h, shift, zoom
     # against 7.1); the table lookups that pick the few points worth a walk; the walks. (One
     # fused loop was a long serial chain a point: 5.1 ms a 360x288 frame against 4.0 ms.)
     n_all = tv.shape[0]
-    gx, gy, dist = np.empty(n_all), np.empty(n_all), np.empty(n_all)
+    gx, gy, dist = work[0], work[1], work[2]  # the points' chart coordinates and distances
     half = sig_max * scale
     ox, oy, oz = o[0] - c[0], o[1] - c[1], o[2] - c[2]
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = r[0, 0], r[0, 1], r[0, 2], r[1, 0], r[1, 1], r[1, 2], r[2, 0], \
