@@ -220,9 +220,10 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
 def warm_up() -> float:
     """Compile every kernel of the fast renderer, or load them from numba's cache (cache=True:
     the compiled code is kept in the package's __pycache__), by rendering one small frame with
-    occlusion. The first use on a machine compiles for ~23 CPU-seconds (measured on a 2-core
-    Zen 5 VM); afterwards a process loads them in ~0.6 s. Call it before starting worker processes, so that they find the
-    cache filled instead of each compiling the same code. Returns the CPU seconds it took."""
+    occlusion. The first use on a machine compiles for ~100 CPU-seconds (103 on the idle 2-core
+    AMD EPYC Zen 1 VM); afterwards a process loads them in ~1.6 s. Call it before starting
+    worker processes, so that they find the cache filled instead of each compiling the same
+    code. Returns the CPU seconds it took."""
     from prism.datasets.synthetic.path import make_path
     from prism.datasets.synthetic.scene import make_scene
     from prism.core.cameras import PinholeRadTan

@@ -22,7 +22,7 @@ from prism.datasets.synthetic.scene import FOLD_SUPPORT, ColonScene
 
 _BEHIND_MM = 45.0  # mesh starts this far behind the camera's s (wide lenses see backwards)
 _AHEAD_MM = 150.0  # and ends this far ahead (z-depth cap 120 mm plus margin)
-_STEP_PX = 8.0  # largest row / column step of the mesh, pixels (6: ~7% more CPU a frame, same agreement)
+_STEP_PX = 8.0  # largest row / column step of the mesh, pixels (6: 3% more CPU a frame at idle)
 _SAG_PX = 0.25  # largest chord error of a fold's profile, pixels
 _MAX_ROW_MM = 2.0
 _LUT_CELLS = 512
