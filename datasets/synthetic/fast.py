@@ -23,8 +23,9 @@ four steps:
 3. Refine and shade (jit_pixels.trace_pixels, jit_shade.shade_pixels). From the winner's
    interpolated distance and arc length, Newton's method along the pixel's own ray on the
    scene's f (the function the reference tracer finds the zeros of), with the exact gradient
-   at each iterate, until the depth is within 1e-3 mm (1.2 evaluations of f a pixel on average); then the exact normal,
-   render._light's lighting and texture, the z-depth and the fold coordinates. Rays that
+   at each iterate, until the depth is within 1e-3 mm (1.1-1.2 evaluations of f a pixel on
+   average, measured with a 6-pixel mesh step); then the exact normal, render._light's
+   lighting and texture, the z-depth and the fold coordinates. Rays that
    graze the wall near the seed, pixels without a triangle and near caps (a few a frame) get
    the reference's method ray by ray (jit_march.settle: a window of samples around the seed,
    else trace.py's march by free balls, and its regula falsi).

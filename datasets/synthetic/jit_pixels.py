@@ -5,8 +5,8 @@ surface with its shading and ground truth, and the occlusion test.
   wall), from the mesh's interpolated distance and arc length, with the exact gradient at
   every iterate. After a step e the distance left to the wall is at most
   kappa e^2 / (2 cos), kappa the wall's curvature (< KAPPA_MAX) and cos the cosine of the
-  incidence; a ray is settled once that bound is below `NEWTON_ERR_MM` (1.2 evaluations of
-  f a pixel on average at 360x288). A settled pixel is shaded (in a second pass) from that
+  incidence; a ray is settled once that bound is below `NEWTON_ERR_MM` (1.1-1.2 evaluations
+  of f a pixel on average at 360x288 with a 6-pixel mesh step; 12% of pixels need a second). A settled pixel is shaded (in a second pass) from that
   last evaluation: its normal, texture and fold coordinates are those of a point at most
   sqrt(2 NEWTON_ERR_MM / KAPPA_MAX) = 0.03 mm from the hit along the ray; its depth and light
   falloff use the final t. A ray that grazes the wall, leaves the seed's
