@@ -87,20 +87,15 @@ def _in_frame(a: np.ndarray, rot: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- the parametric mesh
-def _grid(scene: ColonScene, s_rows: np.ndarray, phi: np.ndarray, gradient: bool = True):
-    """Wall points of the (K rows, J columns) grid of arc lengths s_rows (K,) and angles phi (J,).
-
-    Returns (P, grad, s): P (K, J, 3) world points, mm; grad the same shape, the gradient of
-    f (points into the lumen; None unless asked); s (K,) the rows' arc lengths (clipped).
-    Computed by jit_mesh.wall_grid (r and its analytic derivatives, scene.py's formulas).
-    """
+def _grid(scene: ColonScene, s_rows: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """Wall points (K, J, 3), world, mm, of the grid of arc lengths s_rows (K,) (clipped to the
+    colon) and angles phi (J,), by jit_mesh.wall_grid without the gradient (the probe's; the
+    mesh's vertices and gradients come from jit_mesh.mesh_bands)."""
     s = np.ascontiguousarray(np.clip(s_rows, 0.0, scene.s_max), dtype=np.float64)
     phi = np.ascontiguousarray(phi, dtype=np.float64)
     pts = np.empty((s.size * phi.size, 3))
-    grad = np.empty((s.size * phi.size if gradient else 0, 3))
-    wall_grid(scene_tables(scene), s, phi, pts, grad)
-    shape = (s.size, phi.size, 3)
-    return pts.reshape(shape), (grad.reshape(shape) if gradient else None), s
+    wall_grid(scene_tables(scene), s, phi, pts, np.empty((0, 3)))
+    return pts.reshape(s.size, phi.size, 3)
 
 
 def _fold_curvature(scene: ColonScene, s: np.ndarray) -> np.ndarray:
@@ -130,7 +125,7 @@ def _plan(scene: ColonScene, lens: _Lens, origin, rot, s_cam: float, also=None):
     s_hi = min(scene.s_max, s_cam + _AHEAD_MM)
     probe_s = np.linspace(s_lo, s_hi, max(2, int(math.ceil(s_hi - s_lo)) + 1))
     n_probe = _PROBE_COLS
-    pts, _, _ = _grid(scene, probe_s, np.linspace(0.0, 2 * math.pi, n_probe + 1), gradient=False)
+    pts = _grid(scene, probe_s, np.linspace(0.0, 2 * math.pi, n_probe + 1))
     # jit_mesh.probe_view: the direction from the camera to each probe (camera frame) and how
     # far it turns to the next probe along s (turn_s) and phi (turn_p); a probe counts as seen
     # within a margin of the field's edge as large as those turns, so that nothing seen lies

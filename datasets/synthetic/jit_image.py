@@ -39,7 +39,7 @@ def to_chart(scale, sig_max, x, y, z):
 
 @nb.njit(**INLINE)
 def chart_to_pixel(lut, gx, gy):
-    """u, v (pixels) at the table cell coordinates (gx, gy) of the chart (`project`); NaN
+    """u, v (pixels) at the table cell coordinates (gx, gy) of the chart (`to_chart`); NaN
     outside the table (or for NaN). lut (n + 1, n + 1, 2): u and v side by side, so a lookup's
     eight values lie in two runs of 32 bytes (one cache line each, mostly), not four."""
     n = lut.shape[0] - 1

@@ -48,8 +48,8 @@ def _wall_row(cl, folds, fold_next, polyps, polyp_near, geo, s, phi, cphi, sphi,
 def wall_grid(tabs, s_rows, phi, pts, grads):
     """Wall points P(s, phi) = c(s) + r(s, phi) (cos phi N + sin phi B) of the grid of arc
     lengths s_rows (K,) (within [0, s_max]) and angles phi (J,) into pts (K * J, 3), mm
-    (row-major), and the gradient of f there into grads (K * J, 3) (fast_mesh._grid); grads
-    of shape (0, 3) skips the gradient."""
+    (row-major), and the gradient of f there into grads (K * J, 3); grads of shape (0, 3)
+    skips the gradient (fast_mesh._grid, the probe's points)."""
     cl, folds, fold_next, polyps, polyp_near, geo = unmanaged_scene(tabs)
     cphi, sphi = np.cos(phi), np.sin(phi)
     for a in range(s_rows.shape[0]):

@@ -240,7 +240,7 @@ def occluded(tabs, march, lut, scale, sig_max, zbuf, grid_w, grid_h, shift, zoom
         x = wx * r00 + wy * r10 + wz * r20
         y = wx * r01 + wy * r11 + wz * r21
         z = wx * r02 + wy * r12 + wz * r22
-        inv = scale / (d + z)  # the chart (project): |(x, y, z)| = d; den <= 0 gives inf or NaN
+        inv = scale / (d + z)  # the chart (to_chart): |(x, y, z)| = d; den <= 0 gives inf or NaN
         gx[i], gy[i], dist[i] = x * inv + half, y * inv + half, d
     walk, walk_near = np.empty(m, dtype=np.int64), np.empty(m)
     n_walk = 0

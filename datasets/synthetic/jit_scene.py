@@ -3,11 +3,11 @@ renderer (fast.py); its texture is jit_texture.py, the shading jit_shade.py.
 
 Every formula is the one in scene.py (tube coordinates by Newton's method on
 (p - c(s)) . T(s) = 0, the wall radius r(s, phi) with its folds and polyps, f = r - rho),
-written for one point at a time so that a whole frame's pixels go through one loop without temporary arrays. Two
-differences, both far below the agreement tests' tolerances: the gradient of f uses the
-analytic derivatives of r, not the reference's central differences (they agree to 2e-5
-of |grad f| except where a difference straddles a table sample, tested), and a float64 sum
-is ordered differently here and there.
+written for one point at a time so that a whole frame's pixels go through one loop without
+temporary arrays. Two differences, both far below the agreement tests' tolerances: the
+gradient of f uses the analytic derivatives of r, not the reference's central differences
+(they agree to 2e-5 of |grad f| except where a difference straddles a table sample, tested),
+and a float64 sum is ordered differently here and there.
 
 The scene is packed once (`scene_tables`, cached on the scene object) into:
     cl: (n, 30) float64 per centreline sample: c, dc, T, dT, N, dN, B, dB (3 each), then
