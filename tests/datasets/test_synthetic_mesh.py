@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 
+import numba as nb
 import numpy as np
 import pytest
 
@@ -13,7 +14,7 @@ from prism.datasets.synthetic import make_path, make_scene
 from prism.datasets.synthetic.fast import _camera
 from prism.datasets.synthetic.fast_mesh import _lens, _mesh, _plan
 from prism.datasets.synthetic.jit_mesh import _arc, _columns, mesh_bands, plan_density, probe_view, wall_grid
-from prism.datasets.synthetic.jit_scene import scene_tables
+from prism.datasets.synthetic.jit_scene import evaluate, gradient, scene_tables, unmanaged_scene
 from prism.datasets.synthetic.writers.c3vd import camera as c3vd_camera
 
 
@@ -24,6 +25,18 @@ def scene():
 
 def _unit(a):
     return a / np.sqrt((a * a).sum(axis=-1, keepdims=True))
+
+
+@nb.njit
+def _gradient_at(tabs, pts, s0):
+    """grad f (m, 3) at points pts (m, 3) from jit_scene.evaluate (8 Newton steps on s from s0)
+    and jit_scene.gradient: the kernels' gradient where the point itself is found on f."""
+    cl, folds, fold_next, polyps, polyp_near, geo = unmanaged_scene(tabs)
+    out = np.empty((pts.shape[0], 3))
+    for k in range(pts.shape[0]):
+        e = evaluate(cl, folds, fold_next, polyps, polyp_near, geo, pts[k, 0], pts[k, 1], pts[k, 2], s0[k], 8)
+        out[k, 0], out[k, 1], out[k, 2] = gradient(cl, geo, e)
+    return out
 
 
 def test_wall_grid_lies_on_the_wall_with_the_gradient_there(scene):
@@ -43,6 +56,9 @@ def test_wall_grid_lies_on_the_wall_with_the_gradient_there(scene):
     fd = np.stack([(scene.surface_residual(pts + h * e, s_guess=s_guess)
                     - scene.surface_residual(pts - h * e, s_guess=s_guess)) / (2 * h) for e in np.eye(3)], axis=-1)
     np.testing.assert_allclose(grads, fd, atol=5e-3)
+    # And the same gradient as the kernels compute at the point found on f (wall_grid's, PRECISE
+    # without fastmath: with it, one vertex moved 1.3e-3 from this).
+    np.testing.assert_allclose(grads, _gradient_at(scene_tables(scene), pts, s_guess), atol=1e-3)
     # The angle of each point about the centreline is its column's.
     _, phi_at, _ = scene.tube_coordinates(pts, s_guess=s_guess)
     np.testing.assert_allclose(np.angle(np.exp(1j * (phi_at - np.tile(phi, 37)))), 0.0, atol=1e-4)
