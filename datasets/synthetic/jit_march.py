@@ -67,7 +67,9 @@ def _free_step(bounds, params, i, rho, f, t):
 
 @nb.njit(**JIT)
 def _at(cl, folds, fold_next, polyps, polyp_near, geo, o, d, t, s, iters):
-    """evaluate at the point o + t d of a ray."""
+    """evaluate at the point o + t d of a ray. Callers pass iters as np.int64(k): a bare
+    constant is typed as a literal, and each value was a compile of its own (~2 s each, once
+    per machine)."""
     return evaluate(cl, folds, fold_next, polyps, polyp_near, geo, o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2],
                     s, iters)
 
@@ -82,7 +84,7 @@ def _regula_falsi(cl, folds, fold_next, polyps, polyp_near, geo, o, d, lo, hi, f
         tm = lo + flo * (hi - lo) / (flo - fhi)
         if not (tm > lo and tm < hi):
             tm = 0.5 * (lo + hi)
-        e = _at(cl, folds, fold_next, polyps, polyp_near, geo, o, d, tm, s_best, 2)
+        e = _at(cl, folds, fold_next, polyps, polyp_near, geo, o, d, tm, s_best, np.int64(2))
         fm = e[0]
         t_best, s_best = tm, e[1]
         if fm > 0.0:
@@ -121,12 +123,12 @@ def settle(tabs, march, origin, dirs, t_seed, s_seed, has_seed, s_cam, t_max, t_
         t, s, step = 0.0, s_cam, -1.0
         if has_seed[k]:
             t = max(t_seed[k] - BRACKET_MM, 1e-3)
-            e = _at(cl, folds, fold_next, polyps, polyp_near, geo, o, d, t, s_seed[k], 3)
+            e = _at(cl, folds, fold_next, polyps, polyp_near, geo, o, d, t, s_seed[k], np.int64(3))
             if e[0] > 0.0:
                 step = BRACKET_STEP_MM
             else:
                 t = 0.0
-        e = _at(cl, folds, fold_next, polyps, polyp_near, geo, o, d, t, s if step < 0.0 else s_seed[k], 4)
+        e = _at(cl, folds, fold_next, polyps, polyp_near, geo, o, d, t, s if step < 0.0 else s_seed[k], np.int64(4))
         f, s = e[0], e[1]
         start = (t, f, s, e)
         window_end = t + n_win * BRACKET_STEP_MM if step > 0.0 else -1.0
@@ -139,12 +141,12 @@ def settle(tabs, march, origin, dirs, t_seed, s_seed, has_seed, s_cam, t_max, t_
             if t >= t_max[k] or s <= 0.0 or s >= s_end:
                 break
             t_next = min(t + (step if step > 0.0 else _free_step(bounds, params, e[5], e[2], f, t)), t_max[k])
-            e = _at(cl, folds, fold_next, polyps, polyp_near, geo, o, d, t_next, s, 2)
+            e = _at(cl, folds, fold_next, polyps, polyp_near, geo, o, d, t_next, s, np.int64(2))
             if e[0] <= 0.0:
                 t_hit, s_hit = _regula_falsi(cl, folds, fold_next, polyps, polyp_near, geo, o, d, t, t_next, f, e[0],
                                              s)
                 hit[k] = t_hit <= t_max[k]
-                e = _at(cl, folds, fold_next, polyps, polyp_near, geo, o, d, t_hit, s_hit, 2)
+                e = _at(cl, folds, fold_next, polyps, polyp_near, geo, o, d, t_hit, s_hit, np.int64(2))
                 gx, gy, gz = gradient(cl, geo, e)
                 gn = math.sqrt(gx * gx + gy * gy + gz * gz)
                 t_out[k], s_out[k] = t_hit, e[1]

@@ -13,7 +13,7 @@ from scipy import stats
 from prism.datasets.synthetic import RenderOptions, make_scene
 from prism.datasets.synthetic.edges import fold_edge_map
 from prism.datasets.synthetic.fast_mesh import _lens
-from prism.datasets.synthetic.jit_image import around, corners, encode, fold_edges, gamma_table, nearest, project_points, raster
+from prism.datasets.synthetic.jit_image import around, corners, corners_in, encode, fold_edges, gamma_table, nearest, project_points, raster
 from prism.datasets.synthetic.jit_noise import standard_normals
 from prism.datasets.synthetic.jit_scene import evaluate, gradient, scene_tables, unmanaged_scene
 from prism.datasets.synthetic.jit_shade import atan2
@@ -270,6 +270,53 @@ def test_raster_is_the_nearest_triangle_at_each_centre():
     np.testing.assert_allclose(depth[hit], zbuf[hit], rtol=1e-9)
 
 
+def test_a_raster_window_keeps_the_grid_s_distances():
+    """The depth-only raster of a window (the occlusion's, jit_pixels.occlusion_targets) is the
+    whole grid's raster cut to that window, windows at the edges included: the same pixels
+    drawn, the same distances to rounding (within 1e-14: fastmath lets the compiler step a
+    row's distances by increments, from where the row starts, which the window moves)."""
+    rng = np.random.default_rng(6)
+    width, height = 48, 36
+    uv, dist, tris = _triangles(rng, 1200, width, height)
+    use = rng.random(len(tris)) > 0.1
+    front = rng.random(len(uv)) > 0.3
+    no_win, no_bary = np.zeros(0, np.int64), np.zeros((0, 2))
+    whole = np.full(width * height, np.inf)
+    raster(uv, dist, front, tris, use, width, height, whole, no_win, no_bary)
+    whole = whole.reshape(height, width)
+    for x, y, w, h in ((0, 0, width, height), (5, 7, 20, 11), (0, 30, 48, 6), (40, 0, 8, 1), (17, 13, 1, 1)):
+        part = np.full(w * h, np.inf)
+        raster(uv, dist, front, tris, use, w, h, part, no_win, no_bary, (x, y))
+        part, want = part.reshape(h, w), whole[y:y + h, x:x + w]
+        np.testing.assert_array_equal(np.isinf(part), np.isinf(want), err_msg=str((x, y, w, h)))
+        np.testing.assert_allclose(part, want, rtol=1e-14, atol=0, err_msg=str((x, y, w, h)))
+    assert np.isfinite(whole).mean() > 0.5
+
+
+@nb.njit
+def _corners_both(zbuf, part, width, height, x, y, w, q, out):
+    for k in range(q.shape[0]):
+        out[k, :6] = corners(zbuf, width, height, q[k, 0], q[k, 1])
+        out[k, 6:] = corners_in(part, width, height, x, y, w, q[k, 0], q[k, 1])
+
+
+def test_corners_in_a_window_are_the_grid_s():
+    """corners_in on a window of the grid (one holding every point's four cells) reads what
+    corners reads on the whole grid, inf outside the grid included."""
+    rng = np.random.default_rng(8)
+    width, height = 23, 17
+    zbuf = rng.uniform(1.0, 50.0, (height, width))
+    q = np.column_stack([rng.uniform(6.0, 15.0, 2000), rng.uniform(3.0, height - 1, 2000)])
+    q[:20] = [[width + 1.0, 5.0]] * 20  # outside the grid: inf wherever the window is
+    q[20:40, 1] = height - 1  # the last row: its cell is clamped one back
+    x, y, w = 6, 3, 10  # columns 6..15, rows 3..16: every inside point's four cells
+    part = np.ascontiguousarray(zbuf[y:, x:x + w]).ravel()
+    out = np.zeros((len(q), 12))
+    _corners_both(zbuf.ravel(), part, width, height, x, y, w, q, out)
+    np.testing.assert_array_equal(out[:, 6:], out[:, :6])
+    assert np.isinf(out[:20, :4]).all() and np.isfinite(out[20:, :4]).all()
+
+
 def test_project_points_is_the_camera_s():
     from tests.datasets.test_synthetic_render import CAMERAS
 
@@ -331,3 +378,20 @@ def test_around_is_the_four_centres_and_their_blend():
             assert bil >= near * (1.0 - 1e-12)
         else:
             assert not bil < near  # inf or NaN (0 x inf): never below the nearest
+
+
+def test_the_march_passes_its_iteration_counts_unliteral():
+    """Every call of jit_march._at passes its iteration count as np.int64(k): numba types a
+    bare integer constant as a literal and compiled _at (and the evaluate inlined in it) once
+    per value, ~2 CPU-s each on a machine's first use (settle: 8.6 -> 3.1 s to compile)."""
+    import ast
+    import inspect
+
+    from prism.datasets.synthetic import jit_march
+
+    calls = [node for node in ast.walk(ast.parse(inspect.getsource(jit_march)))
+             if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "_at"]
+    assert len(calls) >= 5
+    for call in calls:
+        last = call.args[-1]
+        assert isinstance(last, ast.Call) and ast.unparse(last.func) == "np.int64", ast.unparse(call)
