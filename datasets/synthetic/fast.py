@@ -23,14 +23,15 @@ four steps:
 3. Refine and shade (jit_pixels.trace_pixels, jit_shade.shade_pixels). From the winner's
    interpolated distance and arc length, Newton's method along the pixel's own ray on the
    scene's f (the function the reference tracer finds the zeros of), with the exact gradient
-   at each iterate, until the depth is within 1e-3 mm (1.1-1.2 evaluations of f a pixel on
-   average, measured with a 6-pixel mesh step); then the exact normal, render._light's
+   at each iterate, until the depth is within 1e-3 mm (1.13-1.16 evaluations of f a pixel
+   on average, measured on three 360x288 frames with the 8-pixel mesh step); then the exact normal, render._light's
    lighting and texture, the z-depth and the fold coordinates. Rays that
    graze the wall near the seed, pixels without a triangle and near caps (a few a frame) get
    the reference's method ray by ray (jit_march.settle: a window of samples around the seed,
    else trace.py's march by free balls, and its regula falsi).
 4. Ground truth and image (jit_pixels.occluded, jit_image.fold_edges, jit_image.encode).
-   Occlusion: the mesh is rasterised again from the next camera centre; where it shows a wall
+   Occlusion: the mesh is rasterised again from the next camera centre, in the window of
+   that view where the frame's hits fall (jit_pixels.occlusion_targets); where it shows a wall
    nearer than a point (or an outline next to it), f is sampled along the segment from that
    centre to the point, and a sample beyond the wall hides it (the reference's margin: the
    segment stops max(0.3 mm, 1%) short of the point). Fold edges by edges.py's rule, and
@@ -61,7 +62,7 @@ from prism.datasets.synthetic.jit_image import encode, fold_edges, gamma_table, 
 from prism.datasets.synthetic.jit_march import march_tables, settle
 from prism.datasets.synthetic.jit_mesh import camera_tube
 from prism.datasets.synthetic.jit_noise import standard_normals
-from prism.datasets.synthetic.jit_pixels import occluded, trace_pixels
+from prism.datasets.synthetic.jit_pixels import occluded, occlusion_targets, trace_pixels
 from prism.datasets.synthetic.jit_scene import scene_tables
 from prism.datasets.synthetic.jit_shade import shade_pixels
 from prism.datasets.synthetic.jit_texture import texture_tables
@@ -103,11 +104,12 @@ def _scratch(name: str, shape: tuple, dtype=np.float64, fill=None) -> np.ndarray
 
 
 def _draw(lut, verts, grads, tris, use_tri, centre, rot, width, height, shift=(0.0, 0.0), zoom=1.0,
-          depth_only=False):
+          depth_only=False, window=(0, 0)):
     """Rasterise the triangles `use_tri` of the mesh seen from `centre` that have a vertex
     facing it (grads . (vertex - centre) < 0) on a (height, width) grid of the image's pixels
     x zoom + shift: (zbuf, win, bary) (win and bary empty when `depth_only`), scratch arrays
-    (`_scratch`) valid until the next frame's."""
+    (`_scratch`) valid until the next frame's. `depth_only`: the grid may be a window of a
+    larger one, at column and row `window` of it."""
     uv = _scratch("uv", (len(verts), 2))
     dist = _scratch("dist", (len(verts),))
     front = _scratch("front", (len(verts),), np.bool_)
@@ -117,7 +119,7 @@ def _draw(lut, verts, grads, tris, use_tri, centre, rot, width, height, shift=(0
     n = 0 if depth_only else width * height
     win = _scratch("win", (n,), np.int64, fill=-1)
     bary = _scratch("bary", (n, 2))  # read only where win has a triangle, which raster writes
-    raster(uv, dist, front, tris, use_tri, width, height, zbuf, win, bary)
+    raster(uv, dist, front, tris, use_tri, width, height, zbuf, win, bary, (int(window[0]), int(window[1])))
     return zbuf, win, bary
 
 
@@ -192,16 +194,24 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
     occlusion = np.zeros(n_pix, dtype=np.uint8)
     if also is not None and hp.size:
         # The occlusion raster: the current orientation and lens from the next centre, on a grid
-        # a quarter image wider on each side (walls beside the camera occlude from behind it).
+        # a quarter image wider on each side (walls beside the camera occlude from behind it),
+        # drawn only in the window where the hits fall (the same distances there, to rounding:
+        # the same verdicts on every tested frame; the raster 1.2 -> 1.0 ms a 360x288 frame of
+        # the benchmark's clip, which a 1.5x-wide window covers 47% of).
         zoom = OCC_ZOOM
         gw0, gh0 = int(np.ceil(width * zoom)), int(np.ceil(height * zoom))
         mx, my = gw0 // 4, gh0 // 4
         gw, gh = gw0 + 2 * mx, gh0 + 2 * my
-        zb2, _, _ = _draw(lut, verts, grads, tris, ~is_cap, also, rot, gw, gh, shift=(mx, my), zoom=zoom,
-                            depth_only=True)
+        centre = np.ascontiguousarray(also)
+        work = _scratch("occluded work", (3, rays.shape[0]))
+        wx, wy, ww, wh = occlusion_targets(*lut, gw, gh, np.array([mx, my], dtype=np.float64), zoom, centre,
+                                           origin, rot, rays, t_hit, hp, work)
         hidden = np.zeros(hp.size, dtype=np.bool_)
-        occluded(tabs, march_tables(scene), *lut, zb2, gw, gh, np.array([mx, my], dtype=np.float64), zoom, np.ascontiguousarray(also),
-                 origin, rot, rays, t_hit, s_hit, hp, _scratch("occluded work", (3, rays.shape[0])), hidden)
+        if ww:
+            zb2, _, _ = _draw(lut, verts, grads, tris, ~is_cap, also, rot, ww, wh, shift=(mx, my), zoom=zoom,
+                              depth_only=True, window=(wx, wy))
+            occluded(tabs, march_tables(scene), zb2, gw, gh, np.array([wx, wy, ww], dtype=np.int64), centre, origin,
+                     rot, rays, t_hit, s_hit, hp, work, hidden)
         occlusion[pix[hp[hidden]]] = 255
     rgb = np.zeros((height, width, 3), dtype=np.uint8)
     noise = np.zeros((0, 0, 0))
@@ -221,8 +231,9 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
 def warm_up() -> float:
     """Compile every kernel of the fast renderer, or load them from numba's cache (cache=True:
     the compiled code is kept in the package's __pycache__), by rendering one small frame with
-    occlusion. The first use on a machine compiles for ~100 CPU-seconds (103 on the idle 2-core
-    AMD EPYC Zen 1 VM); afterwards a process loads them in ~1.6 s. Call it before starting
+    occlusion. The first use on a machine compiles for 34 CPU-seconds on an idle 2-core AMD
+    EPYC Zen 5 VM (103 on a Zen 1 VM before the march's kernels stopped compiling once per
+    literal iteration count); afterwards a process loads them in ~0.3 s (1.6 s on the Zen 1). Call it before starting
     worker processes, so that they find the cache filled instead of each compiling the same
     code. Returns the CPU seconds it took."""
     from prism.datasets.synthetic.path import make_path

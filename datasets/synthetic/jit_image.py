@@ -137,21 +137,22 @@ _SLACK = 1e-7  # px: a pixel centre this near a triangle's edge counts as inside
 
 
 @nb.njit(**INLINE)
-def _triangle(uv, dist, tris, k, width, height):
+def _triangle(uv, dist, tris, k, win_x, win_y, width, height):
     """Triangle k's setup for `raster`: (ok, lo_x, hi_x, lo_y, hi_y, a1, b1, c1, a2, b2, c2,
     ad, bd, cd). Its pixel centres lie in columns lo_x..hi_x, rows lo_y..hi_y (clipped to the
-    grid; ok False: none, or degenerate, or a vertex NaN); the barycentric weights of vertices 1
-    and 2 and the distance are affine in the pixel (x, y): l = a x + b y + c."""
+    window of columns win_x..win_x + width - 1 and rows win_y..win_y + height - 1; ok False: none, or
+    degenerate, or a vertex NaN); the barycentric weights of vertices 1 and 2 and the distance
+    are affine in the pixel (x, y): l = a x + b y + c."""
     i0, i1, i2 = tris[k, 0], tris[k, 1], tris[k, 2]
     x0, y0, x1, y1, x2, y2 = uv[i0, 0], uv[i0, 1], uv[i1, 0], uv[i1, 1], uv[i2, 0], uv[i2, 1]
     area = (x1 - x0) * (y2 - y0) - (x2 - x0) * (y1 - y0)
     # Early outs before the setup: a third of a frame's triangles are off the grid or NaN.
     if not (abs(area) > 1e-12 and math.isfinite(area)):
         return False, 0, -1, 0, -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    lo_x = max(math.ceil(min(x0, x1, x2) - _SLACK), 0.0)
-    hi_x = min(math.floor(max(x0, x1, x2) + _SLACK), width - 1.0)
-    lo_y = max(math.ceil(min(y0, y1, y2)), 0.0)
-    hi_y = min(math.floor(max(y0, y1, y2)), height - 1.0)
+    lo_x = max(math.ceil(min(x0, x1, x2) - _SLACK), float(win_x))
+    hi_x = min(math.floor(max(x0, x1, x2) + _SLACK), win_x + width - 1.0)
+    lo_y = max(math.ceil(min(y0, y1, y2)), float(win_y))
+    hi_y = min(math.floor(max(y0, y1, y2)), win_y + height - 1.0)
     if lo_x > hi_x or lo_y > hi_y:
         return False, 0, -1, 0, -1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     inv = 1.0 / area
@@ -166,7 +167,7 @@ def _triangle(uv, dist, tris, k, width, height):
 
 
 @nb.njit(**INLINE)
-def _box_depth(zbuf, lo_x, hi_x, lo_y, hi_y, width, a1, b1, c1, a2, b2, c2, ad, bd, cd):
+def _box_depth(zbuf, lo_x, hi_x, lo_y, hi_y, win_x, win_y, width, a1, b1, c1, a2, b2, c2, ad, bd, cd):
     """A triangle's distances into zbuf: every pixel of its bounding box, row by row, inside
     or not by its three edge functions, kept by a min. No branch in a row (a triangle of the
     occlusion raster covers ~6 pixels over ~4 rows: branches on the edges' spans and on the
@@ -180,7 +181,7 @@ def _box_depth(zbuf, lo_x, hi_x, lo_y, hi_y, width, a1, b1, c1, a2, b2, c2, ad, 
     for py in range(lo_y, hi_y + 1):
         fy = float(py)
         r0, r1, r2, rd = b0 * fy + c0, b1 * fy + c1, b2 * fy + c2, bd * fy + cd
-        row = py * width
+        row = (py - win_y) * width - win_x
         fx = float(lo_x)
         for px in range(lo_x, hi_x + 1):
             inside = min(a0 * fx + r0, a1 * fx + r1, a2 * fx + r2) >= 0.0
@@ -190,7 +191,7 @@ def _box_depth(zbuf, lo_x, hi_x, lo_y, hi_y, width, a1, b1, c1, a2, b2, c2, ad, 
 
 
 @nb.njit(**JIT)
-def raster(uv, dist, front, tris, use, width, height, zbuf, win, bary):
+def raster(uv, dist, front, tris, use, width, height, zbuf, win, bary, window=(0, 0)):
     """Nearest triangle at every pixel centre of a (height, width) grid.
 
     uv (n, 2) vertex pixels (NaN: unusable), dist (n,) their distances (the depth test's key),
@@ -201,13 +202,16 @@ def raster(uv, dist, front, tris, use, width, height, zbuf, win, bary):
     the distances only (the occlusion raster: its 2.25x larger grid's winners were 5 MB
     written for nothing). A pixel centre within 1e-7 px of an edge (along its row) is inside:
     a centre on an edge shared by two triangles goes to both, the nearer (or for winners the
-    lower index) wins.
+    lower index) wins. window (x, y): for the distances only, the grid is the (height, width)
+    window at column x, row y of the pixels uv is in (the occlusion raster drawn only where
+    it is read: the same pixels drawn as on the whole grid, their distances to rounding,
+    within 1e-14, as fastmath lets the compiler step a row's distances from where it starts).
     """
     if win.size > 0:  # one loop each, written out: as an inlined helper, the rows ran 1.3x slower
         for k in range(tris.shape[0]):
             if not (use[k] and (front[tris[k, 0]] or front[tris[k, 1]] or front[tris[k, 2]])):
                 continue
-            ok, _, _, lo_y, hi_y, a1, b1, c1, a2, b2, c2, ad, bd, cd = _triangle(uv, dist, tris, k, width, height)
+            ok, _, _, lo_y, hi_y, a1, b1, c1, a2, b2, c2, ad, bd, cd = _triangle(uv, dist, tris, k, 0, 0, width, height)
             if not ok:
                 continue
             a0 = -a1 - a2
@@ -228,12 +232,34 @@ def raster(uv, dist, front, tris, use, width, height, zbuf, win, bary):
                         bary[q, 0] = a1 * px + b1 * py + c1
                         bary[q, 1] = a2 * px + b2 * py + c2
     else:
+        wx, wy = window[0], window[1]
         for k in range(tris.shape[0]):
             if use[k] and (front[tris[k, 0]] or front[tris[k, 1]] or front[tris[k, 2]]):
-                ok, lo_x, hi_x, lo_y, hi_y, a1, b1, c1, a2, b2, c2, ad, bd, cd = _triangle(uv, dist, tris, k, width,
-                                                                                        height)
+                ok, lo_x, hi_x, lo_y, hi_y, a1, b1, c1, a2, b2, c2, ad, bd, cd = _triangle(uv, dist, tris, k, wx, wy,
+                                                                                        width, height)
                 if ok:
-                    _box_depth(zbuf, lo_x, hi_x, lo_y, hi_y, width, a1, b1, c1, a2, b2, c2, ad, bd, cd)
+                    _box_depth(zbuf, lo_x, hi_x, lo_y, hi_y, wx, wy, width, a1, b1, c1, a2, b2, c2, ad, bd, cd)
+
+
+@nb.njit(**INLINE)
+def corner_cell(width, height, qx, qy):
+    """The first of the four pixel centres of a (height, width) grid around (qx, qy): column
+    floor(qx), row floor(qy), the last column and row clamped one back; (-1, -1) outside the
+    grid (or NaN)."""
+    if not (qx >= 0.0 and qx <= width - 1 and qy >= 0.0 and qy <= height - 1):
+        return -1, -1
+    return min(int(math.floor(qx)), width - 2), min(int(math.floor(qy)), height - 2)
+
+
+@nb.njit(**INLINE)
+def corners_in(zbuf, width, height, win_x, win_y, win_w, qx, qy):
+    """`corners` of a (height, width) grid of which zbuf holds the window of win_w columns
+    from column win_x, row win_y (it must hold the four centres read: `corner_cell`)."""
+    fx0, fy0 = corner_cell(width, height, qx, qy)
+    if fx0 < 0:
+        return np.inf, np.inf, np.inf, np.inf, 0.0, 0.0
+    q = (fy0 - win_y) * win_w + fx0 - win_x
+    return zbuf[q], zbuf[q + 1], zbuf[q + win_w], zbuf[q + win_w + 1], qx - fx0, qy - fy0
 
 
 @nb.njit(**INLINE)
@@ -241,12 +267,7 @@ def corners(zbuf, width, height, qx, qy):
     """zbuf's four pixel centres around (qx, qy) and the offsets from the first:
     (z00, z01, z10, z11, fx, fy), z_yx at column floor(qx) + x, row floor(qy) + y (the last
     column and row clamped one back: fx, fy in [0, 1]); all inf (offsets 0) outside the grid."""
-    if not (qx >= 0.0 and qx <= width - 1 and qy >= 0.0 and qy <= height - 1):
-        return np.inf, np.inf, np.inf, np.inf, 0.0, 0.0
-    fx0 = min(int(math.floor(qx)), width - 2)
-    fy0 = min(int(math.floor(qy)), height - 2)
-    q = fy0 * width + fx0
-    return zbuf[q], zbuf[q + 1], zbuf[q + width], zbuf[q + width + 1], qx - fx0, qy - fy0
+    return corners_in(zbuf, width, height, 0, 0, width, qx, qy)
 
 
 @nb.njit(**INLINE)

@@ -5,8 +5,9 @@ surface with its shading and ground truth, and the occlusion test.
   wall), from the mesh's interpolated distance and arc length, with the exact gradient at
   every iterate. After a step e the distance left to the wall is at most
   kappa e^2 / (2 cos), kappa the wall's curvature (< KAPPA_MAX) and cos the cosine of the
-  incidence; a ray is settled once that bound is below `NEWTON_ERR_MM` (1.1-1.2 evaluations
-  of f a pixel on average at 360x288 with a 6-pixel mesh step; 12% of pixels need a second). A settled pixel is shaded (in a second pass) from that
+  incidence; a ray is settled once that bound is below `NEWTON_ERR_MM` (1.13-1.16
+  evaluations of f a pixel on three 360x288 frames with the 8-pixel mesh step: 14-17% of
+  pixels need a second). A settled pixel is shaded (in a second pass) from that
   last evaluation: its normal, texture and fold coordinates are those of a point at most
   sqrt(2 NEWTON_ERR_MM / KAPPA_MAX) = 0.03 mm from the hit along the ray; its depth and light
   falloff use the final t. A ray that grazes the wall, leaves the seed's
@@ -26,7 +27,7 @@ import math
 import numba as nb
 import numpy as np
 
-from prism.datasets.synthetic.jit_image import chart_to_pixel, corners, far_and_bilinear, nearest
+from prism.datasets.synthetic.jit_image import chart_to_pixel, corner_cell, corners_in, far_and_bilinear, nearest
 from prism.datasets.synthetic.jit_march import free_radius
 from prism.datasets.synthetic.jit_scene import (
     INLINE,
@@ -199,33 +200,28 @@ def _from_centre(origin, centre, rot, rays, t, i):
 
 
 @nb.njit(**JIT)
-def occluded(tabs, march, lut, scale, sig_max, zbuf, grid_w, grid_h, shift, zoom, centre, origin, rot,
-             rays, t, s, idx, work, hidden):
-    """hidden[j] = the wall hides the hit of ray idx[j] from `centre`: the point origin + t[i]
-    R rays[i] (i = idx[j]; rays (m, 3) camera frame, unit; t, s (m,) its distance and arc
-    length, mm). work (3, m): scratch (its contents undefined before and after; a caller's
-    array kept between frames: fresh, its 2.3 MB were page faults, 0.8 ms a 360x288 frame).
+def occlusion_targets(lut, scale, sig_max, grid_w, grid_h, shift, zoom, centre, origin, rot, rays, t, idx, work):
+    """Where the hits of rays idx (m,) fall on `occluded`'s grid seen from `centre`, and the
+    window of that grid its lookups read (the occlusion raster is drawn only there).
 
-    zbuf (grid_h * grid_w,) is the mesh's distance from `centre` rasterised on a grid (the
-    image's pixels x zoom + shift (2,), in the current camera's orientation `rot`, through the
-    lens's table lut, scale, sig_max). A point is looked at when the wall seen at its
-    projection is nearer than `reach` (its distance less max(0.3 mm, 1%), the reference's
-    margin, render._hidden_from), or when the four grid distances around it jump (an outline)
-    with a nearer one; f is then sampled along the segment (module doc; march:
-    jit_march.march_tables, for the free balls).
+    The point of ray i is origin + t[i] R rays[i] (rays (n, 3) camera frame, unit; t (n,) mm;
+    R = rot camera-to-world); the grid is the image's pixels x zoom + shift (2,) in the current
+    orientation through the lens's table lut, scale, sig_max (fast_mesh._Lens). Writes work
+    (3, n) (a caller's scratch): at the rays of idx their grid column and row (work[0],
+    work[1]) and every ray's distance from `centre` (work[2], mm). Returns (x, y, w, h): the
+    columns x..x + w - 1 and rows y..y + h - 1 holding the four grid cells around every point
+    that `occluded` looks up (those with a positive reach inside the grid); w = h = 0 if none.
     """
-    cl, folds, fold_next, polyps, polyp_near, geo = unmanaged_scene(tabs)
-    lt, zb, r = unmanaged(lut), unmanaged(zbuf), unmanaged(rot)
-    bd, pr = unmanaged(march[0]), unmanaged(march[1])
+    lt, r = unmanaged(lut), unmanaged(rot)
     o, c, rv, tv = unmanaged(origin), unmanaged(centre), unmanaged(rays), unmanaged(t)
     m = idx.shape[0]
-    # Three passes (loop fission): the points in the next camera's frame and their chart
+    # Two passes (loop fission): the points in the next camera's frame and their chart
     # coordinates, a loop without branches over every ray (not just idx: contiguous loads)
     # that the compiler turns into SIMD code (through idx it did not: 7.5 ms a 360x288 frame
-    # against 7.1); the table lookups that pick the few points worth a walk; the walks. (One
-    # fused loop was a long serial chain a point: 5.1 ms a 360x288 frame against 4.0 ms.)
+    # against 7.1); then the table lookups. (One fused loop with `occluded`'s tests was a
+    # long serial chain a point: 5.1 ms a 360x288 frame against 4.0 ms.)
     n_all = tv.shape[0]
-    gx, gy, dist = work[0], work[1], work[2]  # the points' chart coordinates and distances
+    gx, gy, dist = work[0], work[1], work[2]
     half = sig_max * scale
     ox, oy, oz = o[0] - c[0], o[1] - c[1], o[2] - c[2]
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = r[0, 0], r[0, 1], r[0, 2], r[1, 0], r[1, 1], r[1, 2], r[2, 0], \
@@ -242,6 +238,46 @@ def occluded(tabs, march, lut, scale, sig_max, zbuf, grid_w, grid_h, shift, zoom
         z = wx * r02 + wy * r12 + wz * r22
         inv = scale / (d + z)  # the chart (to_chart): |(x, y, z)| = d; den <= 0 gives inf or NaN
         gx[i], gy[i], dist[i] = x * inv + half, y * inv + half, d
+    lo_x, lo_y, hi_x, hi_y = grid_w, grid_h, -1, -1
+    for k in range(m):
+        i = idx[k]
+        u, v = chart_to_pixel(lt, gx[i], gy[i])
+        qx, qy = (u + 0.5) * zoom - 0.5 + shift[0], (v + 0.5) * zoom - 0.5 + shift[1]
+        gx[i], gy[i] = qx, qy
+        d = dist[i]
+        if not d - max(0.3, 0.01 * d) > 0.0:
+            continue
+        cx, cy = corner_cell(grid_w, grid_h, qx, qy)
+        if cx >= 0:
+            lo_x, hi_x, lo_y, hi_y = min(lo_x, cx), max(hi_x, cx + 1), min(lo_y, cy), max(hi_y, cy + 1)
+    if hi_x < 0:
+        return 0, 0, 0, 0
+    return lo_x, lo_y, hi_x - lo_x + 1, hi_y - lo_y + 1
+
+
+@nb.njit(**JIT)
+def occluded(tabs, march, zbuf, grid_w, grid_h, window, centre, origin, rot, rays, t, s, idx, work, hidden):
+    """hidden[j] = the wall hides the hit of ray idx[j] from `centre`: the point origin + t[i]
+    R rays[i] (i = idx[j]; rays (m, 3) camera frame, unit; t, s (m,) its distance and arc
+    length, mm), with `occlusion_targets`' work (3, m) (their grid cells and distances; a
+    caller's array kept between frames: fresh, its 2.3 MB were page faults, 0.8 ms a 360x288
+    frame).
+
+    zbuf is the mesh's distance from `centre` rasterised on `occlusion_targets`' grid of
+    (grid_h, grid_w) cells, in its window (x, y, w) = `window` (w columns from column x, row
+    y). A point is looked at when the wall seen at its projection is nearer than `reach` (its
+    distance less max(0.3 mm, 1%), the reference's margin, render._hidden_from), or when the
+    four grid distances around it jump (an outline) with a nearer one; f is then sampled
+    along the segment (module doc; march: jit_march.march_tables, for the free balls).
+    """
+    cl, folds, fold_next, polyps, polyp_near, geo = unmanaged_scene(tabs)
+    zb, r = unmanaged(zbuf), unmanaged(rot)
+    bd, pr = unmanaged(march[0]), unmanaged(march[1])
+    o, c, rv, tv = unmanaged(origin), unmanaged(centre), unmanaged(rays), unmanaged(t)
+    m = idx.shape[0]
+    # The table lookups that pick the few points worth a walk, then the walks.
+    qx, qy, dist = work[0], work[1], work[2]
+    win_x, win_y, win_w = window[0], window[1], window[2]
     walk, walk_near = np.empty(m, dtype=np.int64), np.empty(m)
     n_walk = 0
     for k in range(m):
@@ -251,9 +287,7 @@ def occluded(tabs, march, lut, scale, sig_max, zbuf, grid_w, grid_h, shift, zoom
         reach = d - max(0.3, 0.01 * d)
         if not reach > 0.0:
             continue
-        u, v = chart_to_pixel(lt, gx[i], gy[i])
-        z00, z01, z10, z11, fx, fy = corners(zb, grid_w, grid_h, (u + 0.5) * zoom - 0.5 + shift[0],
-                                             (v + 0.5) * zoom - 0.5 + shift[1])
+        z00, z01, z10, z11, fx, fy = corners_in(zb, grid_w, grid_h, win_x, win_y, win_w, qx[i], qy[i])
         near = nearest(z00, z01, z10, z11)
         # Most points see their own wall (near ~ d > reach): both tests below need near < reach
         # or the blend (mid) < reach, and mid >= near (1 - 1e-15) (weights in [0, 1] summing to

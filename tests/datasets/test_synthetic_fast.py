@@ -271,6 +271,31 @@ def test_sequence_frames_equal_frames_rendered_alone(scene, path):
     assert not seq[-1].occlusion.any()
 
 
+def test_the_occlusion_raster_s_window_changes_no_verdict(scene, path, monkeypatch):
+    """The occlusion raster is drawn only in the window where the hits fall
+    (jit_pixels.occlusion_targets): the same occlusion as the whole grid's, byte for byte, on
+    every camera, the next centre ahead and behind."""
+    import prism.datasets.synthetic.fast as fast
+
+    targets = fast.occlusion_targets
+
+    def whole_grid(*args):
+        targets(*args)  # fills the points' cells and distances
+        return 0, 0, args[3], args[4]
+
+    frames = []
+    for name, cam in CAMERAS.items():
+        for i, j in ((1, 2), (3, 2), (4, 5)):
+            args = dict(seed=2, options=CLEAN, next_pose=path.poses[j])
+            windowed = render_frame_fast(scene, cam, path.poses[i], **args).occlusion
+            with monkeypatch.context() as patch:
+                patch.setattr(fast, "occlusion_targets", whole_grid)
+                whole = render_frame_fast(scene, cam, path.poses[i], **args).occlusion
+            np.testing.assert_array_equal(windowed, whole, err_msg=f"{name} {i} -> {j}")
+            frames.append(int((whole > 0).sum()))
+    assert sum(n > 0 for n in frames) >= len(frames) // 2, frames  # the test sees occlusion
+
+
 def test_a_camera_outside_the_colon_is_refused_like_the_reference(scene, path):
     pose = path.poses[0].copy()
     pose[:3, 3] += 60.0 * pose[:3, 0]  # 60 mm sideways: through the wall

@@ -183,7 +183,7 @@ def prepare_renderer(request: ClipRequest) -> None:
     """Compile, or load from numba's cache, the fast renderer's kernels in this process when the
     request uses it (once per process): called before worker processes start, so that on a
     machine where they were never compiled the workers find them in the cache instead of each
-    compiling them (~100 CPU-seconds each on a 2-core Zen 1 VM; loading them takes ~1.6 s)."""
+    compiling them (34 CPU-seconds each on a 2-core Zen 5 VM; loading them takes ~0.3 s)."""
     global _PREPARED
     if request.renderer == "fast" and not _PREPARED:
         from prism.datasets.synthetic.fast import warm_up
