@@ -190,9 +190,9 @@ def run_demo(workdir: Path, quick: bool) -> list[str]:
 
 QUICK_HELP = ("Smaller data and shorter training: 64 px frames, 3 Hyper-Kvasir clips of 16 frames at 180x144, "
               "2 C3VD clips of 12 frames (not real-length: every stage runs, the pose scores mean nothing), "
-              "20 steps a stage. Measured on a 2-core AMD EPYC (Zen 1) VM at a load under 1: 107 s (rendering "
-              "6 s, training 76 s), 196 s the first time on a fresh clone (rendering 98 s: the renderer's kernels "
-              "compile once, ~100 CPU-s); other jobs on the cores make training several times slower.")
+              "20 steps a stage. Measured on an idle 2-core AMD EPYC (Zen 5) VM: 23 s (training 15 s), 61 s the "
+              "first time on a fresh clone (rendering 36 s: the renderer's kernels compile once, 34 CPU-s); "
+              "other jobs on the cores make training several times slower.")
 
 app = typer.Typer(
     name="prism-demo",
