@@ -84,11 +84,12 @@ def _prepare(work: Path, size: int, quick: bool, slow_speed: float, parts: set[s
 
 
 def _train_and_eval(work: Path, name: str, manifest: str, preset: str, size: int, steps: int,
-                    checkpoints: tuple[tuple[str, str], ...]) -> dict:
-    """Train `preset` on `manifest`, then score each (label, checkpoint) on the test set: {label: metrics}."""
+                    checkpoints: tuple[tuple[str, str], ...], seed: int = 0) -> dict:
+    """Train `preset` on `manifest` (training seed `seed`), then score each (label, checkpoint)
+    on the test set: {label: metrics}."""
     run = work / "runs" / name
     _run("prism-train", ["--manifest", manifest, "--preset", preset, "--size", str(size), "--batch-size", "8",
-                         "--device", "cpu", "--workers", "0", "--seed", "0", "--log-every", "10",
+                         "--device", "cpu", "--workers", "0", "--seed", str(seed), "--log-every", "10",
                          "--max-steps", str(steps), "--epochs", "1000", "--save-init", "--out", str(run)])
     results = {}
     for label, ckpt in checkpoints:
@@ -111,10 +112,19 @@ def main() -> int:
     parser.add_argument("--slow-speed", type=float, default=0.25, help="mm/frame of the slow-motion clips")
     parser.add_argument("--parts", default="learning,intervals", help="learning, intervals or both (comma list)")
     parser.add_argument("--quick", action="store_true", help="smaller data (a smoke run; targets not meaningful)")
+    parser.add_argument("--seeds", default="0",
+                        help="training seeds of the learning part, comma list (default 0): each trains and scores "
+                             "its own prism run; stage 3's ATE target is then judged on the mean over them")
     args = parser.parse_args()
     parts = set(args.parts.split(","))
     if not parts <= {"learning", "intervals"}:
         parser.error(f"--parts: {args.parts!r}; expected learning, intervals or both")
+    try:
+        args.seeds = [int(seed) for seed in args.seeds.split(",")]
+    except ValueError:
+        parser.error(f"--seeds: {args.seeds!r}; expected integers separated by commas, e.g. 0,1")
+    if len(set(args.seeds)) != len(args.seeds):
+        parser.error(f"--seeds: {args.seeds} names a seed twice")
     start = time.perf_counter()
     _prepare(args.work, args.size, args.quick, args.slow_speed, parts)
     rows = []
@@ -133,14 +143,42 @@ def main() -> int:
     return 0 if ok else 1
 
 
+def _run_name(seed: int) -> str:
+    """The learning part's prism run of a training seed (seed 0 keeps the name it always had)."""
+    return "prism" if seed == 0 else f"prism_seed{seed}"
+
+
 def _learning_rows(args, rows: list) -> bool:
-    prism = _train_and_eval(args.work, "prism", str(args.work / "manifests" / "fast_k1.json"), "prism",
-                            args.size, args.steps, STAGES)
+    ok = True
+    ates = []
+    for seed in args.seeds:
+        name = _run_name(seed)
+        prism = _train_and_eval(args.work, name, str(args.work / "manifests" / "fast_k1.json"), "prism",
+                                args.size, args.steps, STAGES, seed=seed)
+        print(f"\n{f'seed {seed}: test set (C3VD-like, test split)':34s} "
+              + " ".join(f"{label:>12s}" for label, _ in STAGES))
+        for key in ("abs_rel", "rmse", "ate", "rte", "rot"):
+            print(f"{key:34s} " + " ".join(f"{prism[label].get(key, float('nan')):12.4f}" for label, _ in STAGES))
+        seed_rows = []
+        ok &= _seed_rows(args, name, prism, seed_rows, judge_ate=len(args.seeds) == 1)
+        label = "" if len(args.seeds) == 1 else f"seed {seed}: "
+        rows.extend((label + row[0], *row[1:]) for row in seed_rows)
+        ates.append((prism["stage 2"].get("ate"), prism["stage 2 + 3"].get("ate")))
+    if args.seeds:
+        _stage_outputs(args.work, _run_name(args.seeds[0]))
+    if len(ates) > 1:
+        t2, t3 = (float(np.mean([pair[i] for pair in ates])) for i in (0, 1))
+        met = t3 < t2
+        ok &= met
+        rows.append((f"ATE rmse (mm), stage 3 vs stage 2, mean of {len(ates)} seeds", f"{t2:.3f} -> {t3:.3f}",
+                     f"{t3 / t2:.2f}x", "< 1x", met))
+    return ok
+
+
+def _seed_rows(args, name: str, prism: dict, rows: list, judge_ate: bool) -> bool:
+    """The targets of one seed's run: depth learnt and frozen, and (when it is the only seed)
+    stage 3's ATE against stage 2's; with several seeds that is judged on their mean."""
     init, s2, s3 = (prism[label] for label, _ in STAGES)
-    _stage_outputs(args.work)
-    print(f"\n{'test set (C3VD-like, test split)':34s} " + " ".join(f"{label:>12s}" for label, _ in STAGES))
-    for key in ("abs_rel", "rmse", "ate", "rte", "rot"):
-        print(f"{key:34s} " + " ".join(f"{prism[label].get(key, float('nan')):12.4f}" for label, _ in STAGES))
     ok = True
     a0, a2, a3 = init.get("abs_rel"), s2.get("abs_rel"), s3.get("abs_rel")
     gain = 1 - a2 / a0 if a0 else float("nan")
@@ -154,14 +192,15 @@ def _learning_rows(args, rows: list) -> bool:
     rows.append(("depth abs_rel, stage 3 vs stage 2", f"{a2:.4f} -> {a3:.4f}", f"{a3 / a2:.4f}x", "= (frozen)", met))
     t0, t2, t3 = init.get("ate"), s2.get("ate"), s3.get("ate")
     rows.append(("ATE rmse (mm), stage 2 vs untrained", f"{t0:.3f} -> {t2:.3f}", f"{t2 / t0:.2f}x", "(info)", True))
-    met = t3 < t2
+    met = t3 < t2 or not judge_ate
     ok &= met
-    rows.append(("ATE rmse (mm), stage 3 vs stage 2", f"{t2:.3f} -> {t3:.3f}", f"{t3 / t2:.2f}x", "< 1x", met))
+    rows.append(("ATE rmse (mm), stage 3 vs stage 2", f"{t2:.3f} -> {t3:.3f}", f"{t3 / t2:.2f}x",
+                 "< 1x" if judge_ate else "(info)", met))
     for key, unit in (("rte", "mm"), ("rot", "deg")):
         v2, v3 = s2.get(key), s3.get(key)
         rows.append((f"{key.upper()} rmse ({unit}), stage 3 vs stage 2", f"{v2:.4f} -> {v3:.4f}", f"{v3 / v2:.2f}x",
                      "(info)", True))
-    line = straight_line_ate(_eval_dir(args.work, "prism", STAGES[1][0]))
+    line = straight_line_ate(_eval_dir(args.work, name, STAGES[1][0]))
     rows.append(("ATE floor (mm) of an estimate that never turns", f"{line:.3f}", f"{t3 / line:.2f}x (s3)", "(info)",
                  True))
     return ok
@@ -183,3 +222,29 @@ def straight_line_ate(run: Path) -> float:
         off_line = centred - np.outer(centred @ axis, axis)
         values.append(float(np.sqrt((off_line**2).sum(axis=1).mean())))
     return float(np.mean(values))
+
+
+def _stage_outputs(work: Path, name: str) -> None:
+    """compare.md of the run `name`'s three evaluations, and their trajectories of the most
+    curved test sequence in one picture."""
+    runs = [(label, _eval_dir(work, name, label)) for label, _ in STAGES]
+    _run("prism-eval", ["compare", *[str(d) for _, d in runs], "--baseline", str(runs[1][1]),
+                        "--out", str(work / "eval" / "compare.md")])
+    clip = most_curved_clip(runs[0][1])
+    print(f"picture: {write_stage_picture(runs, clip, work / 'eval' / f'trajectory_stages_{clip}.png')}")
+
+
+def _report(args, rows: list, start: float) -> None:
+    """The table of measures and targets, the time taken and the command that reruns it."""
+    print(f"learning check: {args.steps} steps per stage at {args.size}x{args.size}, "
+          f"{time.perf_counter() - start:.0f} s")
+    print(f"{'measure':52s} {'values':22s} {'ratio':12s} {'target':14s} result")
+    for measure, values, ratio, target, met in rows:
+        print(f"{measure:52s} {values:22s} {ratio:12s} {target:14s} {'met' if met else 'MISSED'}")
+    seeds = ",".join(str(seed) for seed in args.seeds)
+    print(f"command: python bench/learning.py --steps {args.steps} --size {args.size} --slow-speed {args.slow_speed:g}"
+          f" --parts {args.parts} --seeds {seeds}{' --quick' if args.quick else ''}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
