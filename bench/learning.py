@@ -16,6 +16,7 @@ Two experiments, each with the real commands (in this process), into one work fo
 
     OMP_NUM_THREADS=1 python bench/learning.py       # both parts
     OMP_NUM_THREADS=1 python bench/learning.py --parts learning --steps 200   # 14 min on a shared 2-core VM
+    OMP_NUM_THREADS=1 python bench/learning.py --parts learning --steps 200 --seeds 0,1   # 10 min, idle 2-core Zen 5 VM
     OMP_NUM_THREADS=1 python bench/learning.py --parts intervals   # the interval experiment alone (13 min)
 """
 
