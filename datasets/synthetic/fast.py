@@ -53,7 +53,6 @@ from __future__ import annotations
 import logging
 import math
 import threading
-import time
 
 import numpy as np
 
@@ -233,19 +232,29 @@ def warm_up() -> float:
     the compiled code is kept in the package's __pycache__), by rendering one small frame with
     occlusion. The first use on a machine compiles for 34 CPU-seconds on an idle 2-core AMD
     EPYC Zen 5 VM (103 on a Zen 1 VM before the march's kernels stopped compiling once per
-    literal iteration count); afterwards a process loads them in ~0.3 s (1.6 s on the Zen 1). Call it before starting
-    worker processes, so that they find the cache filled instead of each compiling the same
-    code. Returns the CPU seconds it took."""
-    from prism.datasets.synthetic.path import make_path
-    from prism.datasets.synthetic.scene import make_scene
-    from prism.core.cameras import PinholeRadTan
+    literal iteration count), on two cores at once (jit_warm: a helper process compiles the
+    kernels the frame needs last); afterwards a process loads them in ~0.3 s (1.6 s on the
+    Zen 1). Call it before starting worker processes, so that they find the cache filled
+    instead of each compiling the same code. Returns the CPU seconds it took (this process's
+    and the helper's)."""
+    import resource
 
-    start = time.process_time()
-    scene = make_scene(0, length_mm=200.0)
-    path = make_path(scene, 2, 0.5, 0)
-    camera = PinholeRadTan(32, 24, fx=16.0, fy=16.0, cx=15.5, cy=11.5)
-    render_frame_fast(scene, camera, path.poses[0], seed=0, next_pose=path.poses[1])
-    return time.process_time() - start
+    from prism.datasets.synthetic import jit_warm
+
+    def cpu() -> float:
+        own, helpers = (resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
+        return own.ru_utime + own.ru_stime + helpers.ru_utime + helpers.ru_stime
+
+    start = cpu()
+    helper = jit_warm.start_helper()
+    try:
+        scene, camera, poses = jit_warm.warm_up_scene()
+        render_frame_fast(scene, camera, poses[0], seed=0, next_pose=poses[1])
+    except BaseException:
+        jit_warm.stop(helper)
+        raise
+    jit_warm.finish(helper)
+    return cpu() - start
 
 
 def render_sequence_fast(scene: ColonScene, camera, path: CameraPath, *, seed: int, field: str = "circle",

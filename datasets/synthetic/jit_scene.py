@@ -16,7 +16,8 @@ The scene is packed once (`scene_tables`, cached on the scene object) into:
         with the fold widths replaced by their inverses (column 2);
     geo: (ds_mm, n, 1 / ds_mm) as float64.
 Compiled with cache=True: the first process to use a kernel compiles it into __pycache__
-(all the renderer's kernels: ~23 CPU-seconds, once per machine), later processes load it.
+(all the renderer's kernels: 34 CPU-seconds on an idle 2-core AMD EPYC Zen 5 VM, once per
+machine; fast.warm_up spreads them over two processes, jit_warm.py), later processes load it.
 """
 
 from __future__ import annotations
