@@ -183,7 +183,9 @@ def prepare_renderer(request: ClipRequest) -> None:
     """Compile, or load from numba's cache, the fast renderer's kernels in this process when the
     request uses it (once per process): called before worker processes start, so that on a
     machine where they were never compiled the workers find them in the cache instead of each
-    compiling them (34 CPU-seconds each on a 2-core Zen 5 VM; loading them takes ~0.3 s)."""
+    compiling them (34 CPU-seconds each on a 2-core Zen 5 VM; loading them takes ~0.3 s), and
+    before the first clip rendered in this process, so that a first compile uses two cores
+    (fast.warm_up)."""
     global _PREPARED
     if request.renderer == "fast" and not _PREPARED:
         from prism.datasets.synthetic.fast import warm_up
@@ -197,6 +199,7 @@ _PREPARED = False
 
 def render_clip(request: ClipRequest) -> Iterator[Any]:
     """The frames of a clip from the synthetic renderer, one at a time (the default source)."""
+    prepare_renderer(request)
     _, render_sequence = _renderer(request)
     scene, path = scene_and_path(request)
     return iter(render_sequence(scene, request.camera, path, seed=request.seed, field=request.field))
