@@ -190,8 +190,9 @@ def run_demo(workdir: Path, quick: bool) -> list[str]:
 
 QUICK_HELP = ("Smaller data and shorter training: 64 px frames, 3 Hyper-Kvasir clips of 16 frames at 180x144, "
               "2 C3VD clips of 12 frames (not real-length: every stage runs, the pose scores mean nothing), "
-              "20 steps a stage. Measured on an idle 2-core AMD EPYC (Zen 5) VM: 23 s (training 15 s), 61 s the "
-              "first time on a fresh clone (rendering 36 s: the renderer's kernels compile once, 34 CPU-s); "
+              "20 steps a stage. Measured on an idle 2-core AMD EPYC (Zen 5) VM: 23-36 s (training 15-23 s), "
+              "62-67 s the first time on a fresh clone (rendering 25-31 s: the renderer's kernels compile once, "
+              "34 CPU-s on two cores); "
               "other jobs on the cores make training several times slower.")
 
 app = typer.Typer(
