@@ -53,6 +53,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+import time
 
 import numpy as np
 
@@ -237,11 +238,13 @@ def warm_up() -> float:
     Zen 1). Call it before starting worker processes, so that they find the cache filled
     instead of each compiling the same code. Returns the CPU seconds it took (this process's
     and the helper's)."""
-    import resource
-
     from prism.datasets.synthetic import jit_warm
 
     def cpu() -> float:
+        try:
+            import resource  # POSIX: this process's CPU and its reaped children's (the helper)
+        except ImportError:
+            return time.process_time()
         own, helpers = (resource.getrusage(who) for who in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN))
         return own.ru_utime + own.ru_stime + helpers.ru_utime + helpers.ru_stime
 
