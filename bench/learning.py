@@ -165,8 +165,7 @@ def _learning_rows(args, rows: list) -> bool:
         label = "" if len(args.seeds) == 1 else f"seed {seed}: "
         rows.extend((label + row[0], *row[1:]) for row in seed_rows)
         ates.append((prism["stage 2"].get("ate"), prism["stage 2 + 3"].get("ate")))
-    if args.seeds:
-        _stage_outputs(args.work, _run_name(args.seeds[0]))
+    _stage_outputs(args.work, _run_name(args.seeds[0]))  # (--seeds names at least one)
     if len(ates) > 1:
         t2, t3 = (float(np.mean([pair[i] for pair in ates])) for i in (0, 1))
         met = t3 < t2

@@ -196,8 +196,8 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
         # The occlusion raster: the current orientation and lens from the next centre, on a grid
         # a quarter image wider on each side (walls beside the camera occlude from behind it),
         # drawn only in the window where the hits fall (the same distances there, to rounding:
-        # the same verdicts on every tested frame; the raster 1.2 -> 1.0 ms a 360x288 frame of
-        # the benchmark's clip, which a 1.5x-wide window covers 47% of).
+        # the same verdicts on every tested frame; on the benchmark's 360x288 frames the window
+        # is 47% of the grid and the raster 1.2 -> 1.0 ms).
         zoom = OCC_ZOOM
         gw0, gh0 = int(np.ceil(width * zoom)), int(np.ceil(height * zoom))
         mx, my = gw0 // 4, gh0 // 4
@@ -208,7 +208,7 @@ def render_frame_fast(scene: ColonScene, camera, pose_c2w, *, seed: int, field: 
                                            origin, rot, rays, t_hit, hp, work)
         hidden = np.zeros(hp.size, dtype=np.bool_)
         if ww:
-            zb2, _, _ = _draw(lut, verts, grads, tris, ~is_cap, also, rot, ww, wh, shift=(mx, my), zoom=zoom,
+            zb2, _, _ = _draw(lut, verts, grads, tris, ~is_cap, centre, rot, ww, wh, shift=(mx, my), zoom=zoom,
                               depth_only=True, window=(wx, wy))
             occluded(tabs, march_tables(scene), zb2, gw, gh, np.array([wx, wy, ww], dtype=np.int64), centre, origin,
                      rot, rays, t_hit, s_hit, hp, work, hidden)

@@ -87,11 +87,16 @@ def _in_frame(a: np.ndarray, rot: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- the parametric mesh
+def _clipped_s(scene: ColonScene, s_rows: np.ndarray) -> np.ndarray:
+    """Arc lengths (K,) clipped to the colon, as the jit_mesh kernels take them (float64, C)."""
+    return np.ascontiguousarray(np.clip(s_rows, 0.0, scene.s_max), dtype=np.float64)
+
+
 def _grid(scene: ColonScene, s_rows: np.ndarray, phi: np.ndarray) -> np.ndarray:
     """Wall points (K, J, 3), world, mm, of the grid of arc lengths s_rows (K,) (clipped to the
     colon) and angles phi (J,), by jit_mesh.wall_grid without the gradient (the probe's; the
     mesh's vertices and gradients come from jit_mesh.mesh_bands)."""
-    s = np.ascontiguousarray(np.clip(s_rows, 0.0, scene.s_max), dtype=np.float64)
+    s = _clipped_s(scene, s_rows)
     phi = np.ascontiguousarray(phi, dtype=np.float64)
     pts = np.empty((s.size * phi.size, 3))
     wall_grid(scene_tables(scene), s, phi, pts, np.empty((0, 3)))
@@ -167,7 +172,7 @@ def _mesh(scene: ColonScene, s_rows: np.ndarray, probe_s: np.ndarray, col_densit
     grads = np.empty((n_verts + closed, 3))
     svals = np.empty(n_verts + closed)
     tris = np.empty((n_tris + n_cap, 3), dtype=np.int64)
-    s = np.ascontiguousarray(np.clip(s_rows, 0.0, scene.s_max), dtype=np.float64)
+    s = _clipped_s(scene, s_rows)
     mesh_bands(scene_tables(scene), s, rows, phi_all, phi_at, verts, grads, svals, tris)
     if closed:
         # The cap: a fan from the centre of the last row's ring (it has no gradient).

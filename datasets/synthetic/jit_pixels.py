@@ -199,6 +199,13 @@ def _from_centre(origin, centre, rot, rays, t, i):
             origin[2] - centre[2] + ti * (rot[2, 0] * ax + rot[2, 1] * ay + rot[2, 2] * az))
 
 
+@nb.njit(**INLINE)
+def _reach(d):
+    """How far (mm) along the segment from the other centre to a point d mm away the wall may
+    be without hiding it: d less the reference's margin max(0.3 mm, 1%) (render._hidden_from)."""
+    return d - max(0.3, 0.01 * d)
+
+
 @nb.njit(**JIT)
 def occlusion_targets(lut, scale, sig_max, grid_w, grid_h, shift, zoom, centre, origin, rot, rays, t, idx, work):
     """Where the hits of rays idx (m,) fall on `occluded`'s grid seen from `centre`, and the
@@ -245,7 +252,7 @@ def occlusion_targets(lut, scale, sig_max, grid_w, grid_h, shift, zoom, centre, 
         qx, qy = (u + 0.5) * zoom - 0.5 + shift[0], (v + 0.5) * zoom - 0.5 + shift[1]
         gx[i], gy[i] = qx, qy
         d = dist[i]
-        if not d - max(0.3, 0.01 * d) > 0.0:
+        if not _reach(d) > 0.0:
             continue
         cx, cy = corner_cell(grid_w, grid_h, qx, qy)
         if cx >= 0:
@@ -284,7 +291,7 @@ def occluded(tabs, march, zbuf, grid_w, grid_h, window, centre, origin, rot, ray
         hidden[k] = False
         i = idx[k]
         d = dist[i]
-        reach = d - max(0.3, 0.01 * d)
+        reach = _reach(d)
         if not reach > 0.0:
             continue
         z00, z01, z10, z11, fx, fy = corners_in(zb, grid_w, grid_h, win_x, win_y, win_w, qx[i], qy[i])
@@ -308,7 +315,7 @@ def occluded(tabs, march, zbuf, grid_w, grid_h, window, centre, origin, rot, ray
             k, near = walk[w], walk_near[w]
             i = idx[k]
             d = dist[i]
-            reach = d - max(0.3, 0.01 * d)
+            reach = _reach(d)
             wx, wy, wz = _from_centre(o, c, r, rv, tv, i)
             # the window ends within a few mm of the point: its s is a close start
             _add_walk(lanes, n, k, wx / d, wy / d, wz / d, max(near - OCC_BEFORE_MM, 0.0),

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import hashlib
 import logging
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -107,7 +106,7 @@ def start_helper():
         code = ("from prism.core.worker_pool import die_with_parent; die_with_parent(); "
                 "from prism.datasets.synthetic.jit_warm import compile_late; compile_late()")
         return subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL, env=dict(os.environ))
+                                stderr=subprocess.DEVNULL)
     except OSError:
         logger.debug("no compile helper", exc_info=True)
         return None
